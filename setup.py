@@ -1,0 +1,28 @@
+from setuptools import find_packages, setup
+
+setup(
+    name="sts_gym",
+    version="0.1.0",
+    description="Isaac-free legged_gym-style humanoid whole-body skills on MuJoCo Warp + rsl-rl (G1 sit-to-stand)",
+    packages=find_packages(include=["sts_gym", "sts_gym.*"]),
+    python_requires=">=3.10",
+    install_requires=[
+        # torch is not pinned here on purpose: install the build you want first (CPU: torch==2.13.0).
+        "torch>=2.4",
+        "numpy>=1.26",
+        "mujoco==4.0.0",
+        "mujoco-warp==4.0.0",
+        "warp-lang==1.19.0",
+        "rsl-rl-lib==5.5.1",
+        "tensordict",
+        "mink==1.3.0",
+        "tensorboard",
+        "matplotlib",
+        "imageio",
+        "imageio-ffmpeg",
+        "onnx",
+        "onnxscript",
+        "tqdm",
+    ],
+    extras_require={"test": ["pytest"]},
+)

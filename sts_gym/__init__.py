@@ -1,0 +1,10 @@
+"""sts_gym: legged_gym-style humanoid whole-body skills on MuJoCo Warp + rsl-rl.
+
+`import sts_gym.envs` registers the tasks (kept out of this file so that light tools, e.g. the task registry or
+the metrics, do not pull in the simulator).
+"""
+
+from pathlib import Path
+
+STS_GYM_ROOT = str(Path(__file__).resolve().parents[1])
+STS_GYM_ENVS_DIR = str(Path(__file__).resolve().parent / "envs")
