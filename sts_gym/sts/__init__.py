@@ -1,0 +1,22 @@
+"""Sit-to-stand task helpers: centre of pressure / support hull and the assist curriculum."""
+
+from .cop import (
+    capture_point,
+    centre_of_pressure,
+    point_in_support_polygon,
+    support_hull,
+    support_hull_area_centroid,
+    support_hull_centroid,
+)
+from .curriculum import DEFAULT_LANE_TABLE, AssistCurriculum
+
+__all__ = [
+    "AssistCurriculum",
+    "DEFAULT_LANE_TABLE",
+    "capture_point",
+    "centre_of_pressure",
+    "point_in_support_polygon",
+    "support_hull",
+    "support_hull_area_centroid",
+    "support_hull_centroid",
+]
