@@ -16,6 +16,7 @@ setup(
         "rsl-rl-lib==5.5.1",
         "tensordict",
         "mink==1.3.0",
+        "daqp==0.11.0",  # the QP solver mink uses in the pose-library generator
         "tensorboard",
         "matplotlib",
         "imageio",

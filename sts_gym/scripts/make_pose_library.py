@@ -1,0 +1,67 @@
+"""Generate the G1 sit-to-stand IK pose library (seated starts + paired standing references).
+
+    python sts_gym/scripts/make_pose_library.py                       # shipped library: 8 lanes x 3658 poses
+    python sts_gym/scripts/make_pose_library.py --seat-heights 0.31 0.42 --poses-per-lane 256 --out /tmp/eval.npz
+
+Deterministic: the same seed and arguments give bitwise-identical arrays whatever --workers is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from sts_gym.sts import pose_library as pl  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument(
+        "--seat-heights",
+        type=float,
+        nargs="+",
+        default=None,
+        help=f"nominal seat tops (m), one lane each; default: fitted lane 0 ({pl.LANE0_SEAT_TOP}) + the paper's "
+        f"offsets {list(pl.LANE_OFFSETS)}",
+    )
+    p.add_argument("--poses-per-lane", type=int, default=pl.DEFAULT_POSES_PER_LANE)
+    p.add_argument("--seed", type=int, default=pl.DEFAULT_SEED)
+    p.add_argument("--seat-jitter", type=float, default=pl.SEAT_JITTER, help="+- seat-height jitter per pose (m)")
+    p.add_argument("--out", type=Path, default=pl.default_library_path())
+    p.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores of the dev machine)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+
+    t0 = time.time()
+    try:
+        lib = pl.generate(
+            seat_heights=args.seat_heights,
+            poses_per_lane=args.poses_per_lane,
+            seed=args.seed,
+            workers=args.workers,
+            progress=not args.no_progress,
+            seat_jitter=args.seat_jitter,
+        )
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    path = pl.save_library(lib, args.out)
+    meta = lib["meta"]
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.time() - t0:.0f} s: {meta['total']} poses")
+    print(f"rejections (all lanes): {json.dumps(meta['rejections'])}")
+    print(" lane  seat top  poses  attempts  head rise (min-max, mean)   seat load")
+    for d in meta["lanes"]:
+        print(
+            f"  {d['lane']:>3}  {d['seat_top_nominal']:.4f}  {d['count']:>5}  {d['attempts']:>8}  "
+            f"{d['head_rise_min']:.3f}-{d['head_rise_max']:.3f} ({d['head_rise_mean']:.3f})       "
+            f"{d['seat_load_mean']:.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

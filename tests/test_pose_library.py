@@ -1,0 +1,299 @@
+"""IK pose library: shipped file, validity of its poses, determinism, device sampling, errors, head rise."""
+
+import copy
+import json
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from sts_gym.sts import pose_library as pl
+
+H_STAND = 1.3236
+PAPER_TOTAL = 29_260
+
+
+@pytest.fixture(scope="module")
+def mjm():
+    return mujoco.MjModel.from_xml_path(str(pl.default_model_path()))
+
+
+@pytest.fixture(scope="module")
+def lib(mjm):
+    return pl.PoseLibrary.load(pl.default_library_path(), mjm)
+
+
+@pytest.fixture(scope="module")
+def small(mjm):
+    """A small library generated here (2 lanes x 4 poses)."""
+    return pl.generate([pl.LANE0_SEAT_TOP, 0.36], poses_per_lane=4, seed=5, workers=1, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# An independent validity check (same rules as the generator, written separately)
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class _Checker:
+    def __init__(self, mjm):
+        self.m = copy.deepcopy(mjm)
+        self.m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE  # seat moved via geom_pos (see generator)
+        rob = (self.m.geom_bodyid > 0) & ((self.m.geom_contype | self.m.geom_conaffinity) > 0)
+        self.ms = copy.deepcopy(self.m)
+        self.ms.geom_contype[rob] = 3  # self-collision on
+        self.ms.geom_conaffinity[rob] = 3
+        self.d, self.ds = mujoco.MjData(self.m), mujoco.MjData(self.ms)
+        self.seat, self.floor = self.m.geom("seat").id, self.m.geom("floor").id
+        self.pelvis = self.m.geom("pelvis_collision").id
+        names = [self.m.geom(g).name or "" for g in range(self.m.ngeom)]
+        self.feet = [{g for g, n in enumerate(names) if n.startswith(f"{s}_foot")} for s in ("left", "right")]
+        self.ankles = [self.m.body(f"{s}_ankle_roll_link").id for s in ("left", "right")]
+
+    def set_seat(self, m, top):
+        m.geom_pos[self.seat, 2] = top - m.geom_size[self.seat, 2]
+
+    def problems(self, q, seat_top, seated):
+        q = np.asarray(q, np.float64)
+        out = []
+        lo, hi = self.m.jnt_range[1:, 0], self.m.jnt_range[1:, 1]
+        if np.any(q[7:] < lo - 1e-6) or np.any(q[7:] > hi + 1e-6):
+            out.append("joint range")
+        self.set_seat(self.ms, seat_top)
+        self.ds.qpos[:] = q
+        mujoco.mj_forward(self.ms, self.ds)
+        feet = [0, 0]
+        on_seat = False
+        for c in self.ds.contact[: self.ds.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if c.dist < -0.002:
+                out.append(f"penetration {c.dist:.4f}")
+            b1, b2 = self.ms.geom_bodyid[g1], self.ms.geom_bodyid[g2]
+            if b1 > 0 and b2 > 0:
+                out.append(f"self collision {self.ms.geom(g1).name}/{self.ms.geom(g2).name}")
+            for k in (0, 1):
+                feet[k] += self.floor in (g1, g2) and bool({g1, g2} & self.feet[k])
+            if self.seat in (g1, g2):
+                on_seat |= self.pelvis in (g1, g2)
+                if not seated:
+                    out.append("standing pose touches the seat")
+        for k in (0, 1):
+            if feet[k] == 0:
+                out.append(f"foot {k} not on the floor")
+            if self.ds.xmat[self.ankles[k]].reshape(3, 3)[2, 2] < math.cos(math.radians(3)):
+                out.append(f"foot {k} not flat")
+        if seated and not on_seat:
+            out.append("pelvis not on the seat")
+        return out
+
+    def settle(self, q, seat_top, seconds=0.5):
+        """PD hold on the chair: (pelvis displacement, head drop)."""
+        m, d = self.m, self.d
+        self.set_seat(m, seat_top)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = q
+        d.ctrl[:] = q[7:]
+        mujoco.mj_forward(m, d)
+        p0, h0 = d.xpos[1].copy(), d.site_xpos[m.site("head").id][2]
+        for _ in range(int(round(seconds / m.opt.timestep))):
+            mujoco.mj_step(m, d)
+        return float(np.linalg.norm(d.xpos[1] - p0)), float(h0 - d.site_xpos[m.site("head").id][2])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Shipped file
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_shipped_counts_and_meta(lib, mjm):
+    meta = lib.meta
+    assert len(lib) >= PAPER_TOTAL
+    assert lib.num_lanes == 8
+    counts = torch.bincount(lib.lane, minlength=8).tolist()
+    assert counts == meta["counts_per_lane"] == lib.lane_counts.tolist()
+    assert sum(counts) == meta["total"] == len(lib)
+    assert min(counts) >= PAPER_TOTAL // 8
+    assert meta["model_fingerprint"] == pl.model_fingerprint(mjm)
+    assert meta["nq"] == mjm.nq and lib.seated_qpos.shape == (len(lib), mjm.nq)
+    assert lib.standing_qpos.shape == lib.seated_qpos.shape
+    assert lib.seated_qpos.dtype == torch.float32 and lib.lane.dtype == torch.long
+    assert meta["generator_version"] == pl.GENERATOR_VERSION
+    # default lanes: fitted lane 0 + the paper's offsets
+    assert lib.lane_heights == pytest.approx(pl.default_lane_heights(), abs=1e-9)
+    assert np.diff(lib.lane_heights) == pytest.approx(np.diff(pl.LANE_OFFSETS), abs=1e-9)
+    # each pose's seat within its lane band; bands do not overlap
+    jit = meta["seat_jitter"]
+    nominal = torch.tensor(lib.lane_heights)[lib.lane]
+    assert torch.all((lib.seat_height - nominal).abs() <= jit + 1e-6)
+    assert min(np.diff(lib.lane_heights)) > 2 * jit
+    for k in pl.REJECT_REASONS:  # rejection counts are reported under known reasons
+        assert meta["rejections"].get(k, 0) >= 0
+    assert set(meta["rejections"]) <= set(pl.REJECT_REASONS)
+
+
+def test_lane0_fit_matches_model(mjm):
+    assert pl.fit_lane0_seat_height(mjm) == pytest.approx(pl.LANE0_SEAT_TOP, abs=1e-4)
+
+
+def test_shipped_sample_is_valid(lib, mjm):
+    chk = _Checker(mjm)
+    idx = torch.randperm(len(lib), generator=torch.Generator().manual_seed(0))[:20].tolist()
+    for i in idx:
+        q, qs, seat = lib.seated_qpos[i].numpy(), lib.standing_qpos[i].numpy(), float(lib.seat_height[i])
+        assert chk.problems(q, seat, seated=True) == [], f"seated pose {i}"
+        assert chk.problems(qs, seat, seated=False) == [], f"standing pose {i}"
+        # paired standing reference: same foot placements, upright, knees nearly straight, head near h_stand
+        chk.ds.qpos[:] = q
+        mujoco.mj_kinematics(chk.ms, chk.ds)
+        feet_sit = chk.ds.site_xpos[[chk.ms.site("left_foot").id, chk.ms.site("right_foot").id]].copy()
+        h0 = chk.ds.site_xpos[chk.ms.site("head").id][2]
+        chk.ds.qpos[:] = qs
+        mujoco.mj_kinematics(chk.ms, chk.ds)
+        feet_std = chk.ds.site_xpos[[chk.ms.site("left_foot").id, chk.ms.site("right_foot").id]]
+        assert np.abs(feet_std - feet_sit).max() < 1e-3
+        assert h0 == pytest.approx(float(lib.head_height_seated[i]), abs=1e-4)
+        hs = chk.ds.site_xpos[chk.ms.site("head").id][2]
+        assert 1.28 < hs <= H_STAND + 0.005
+        assert np.all(qs[[10, 16]] < 0.7)  # knees
+    for i in idx[:5]:  # statically plausible on the chair under the PD hold
+        shift, drop = chk.settle(lib.seated_qpos[i].numpy(), float(lib.seat_height[i]))
+        assert shift < 0.03 and drop < 0.03, (i, shift, drop)
+
+
+def test_head_rise_contract(lib):
+    """Paper: the head rises 0.24-0.34 m from seat to full stand, most on the lowest chair, less as it rises."""
+    rise = H_STAND - lib.head_height_seated
+    means, medians = [], []
+    for k in range(lib.num_lanes):
+        r = rise[lib.lane == k]
+        # the paper's 0.24-0.34 m to its two-digit precision (+-4 mm seat jitter and the pitch spread included)
+        assert r.min() >= 0.23 and r.max() <= 0.35, (k, float(r.min()), float(r.max()))
+        lo, hi = lib.meta["head_rise_range_per_lane"][k]
+        assert float(r.min()) == pytest.approx(lo, abs=1e-5) and float(r.max()) == pytest.approx(hi, abs=1e-5)
+        means.append(float(r.mean()))
+        medians.append(float(r.median()))
+    assert 0.33 <= means[0] <= 0.345  # lane 0 (deep seat): ~0.34 m
+    assert 0.235 <= means[-1] <= 0.25  # lane 7: ~0.24 m
+    assert all(a > b for a, b in zip(medians, medians[1:]))
+    assert all(a > b for a, b in zip(means, means[1:]))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Device sampling
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_sample_returns_poses_of_requested_lanes(lib):
+    g = torch.Generator().manual_seed(3)
+    lanes = torch.randint(0, lib.num_lanes, (5000,), generator=g)
+    idx = lib.sample(lanes, generator=torch.Generator().manual_seed(1))
+    assert idx.dtype == torch.long and idx.shape == lanes.shape and idx.device == lib.device
+    assert torch.all((idx >= 0) & (idx < len(lib)))
+    assert torch.equal(lib.lane[idx], lanes)
+    # uniform within the lane: many distinct poses, spread over the whole lane
+    sel = idx[lanes == 7] - lib.lane_offsets[7]
+    assert sel.unique().numel() > 400
+    assert sel.min() < 0.1 * lib.lane_counts[7] and sel.max() > 0.9 * lib.lane_counts[7]
+    # reproducible with a generator; a single lane works too
+    again = lib.sample(lanes, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(idx, again)
+    one = lib.sample(torch.zeros(64, dtype=torch.long))
+    assert torch.all(lib.lane[one] == 0)
+    # to(): same data, new device object
+    moved = lib.to("cpu")
+    assert torch.equal(moved.seated_qpos, lib.seated_qpos) and moved.lane_heights == lib.lane_heights
+
+
+def test_sample_extreme_uniforms(lib, monkeypatch):
+    """u = 1 - 2^-24 (the largest float32 below 1) must not index past the lane."""
+    monkeypatch.setattr(torch, "rand", lambda shape, **kw: torch.full(shape, 1.0 - 2**-24, device=kw.get("device")))
+    for k in range(lib.num_lanes):
+        lanes = torch.full((4,), k, dtype=torch.long)
+        assert torch.all(lib.lane[lib.sample(lanes)] == k)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Determinism and unseen heights
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_generate_deterministic_any_worker_count(small):
+    heights = [pl.LANE0_SEAT_TOP, 0.36]
+    again = pl.generate(heights, poses_per_lane=4, seed=5, workers=2, progress=False)
+    for k, v in small.items():
+        if k == "meta":
+            continue
+        assert isinstance(v, np.ndarray)
+        assert np.array_equal(v, again[k]), k
+    assert small["seated_qpos"].dtype == np.float32
+    assert small["meta"]["counts_per_lane"] == [4, 4]
+    other = pl.generate(heights[:1], poses_per_lane=4, seed=6, workers=1, progress=False)
+    assert not np.array_equal(other["seated_qpos"], small["seated_qpos"][:4])
+    # a chunk of a lane does not depend on the lane size (per-pose RNG streams)
+    part = pl.generate(heights[:1], poses_per_lane=2, seed=5, workers=1, progress=False)
+    assert np.array_equal(part["seated_qpos"], small["seated_qpos"][:2])
+
+
+def test_generate_unseen_heights(mjm):
+    out = pl.generate([0.31, 0.42], poses_per_lane=3, seed=1, workers=1, progress=False, seat_jitter=0.0)
+    chk = _Checker(mjm)
+    assert np.allclose(out["seat_height"], np.repeat([0.31, 0.42], 3))
+    for q, seat in zip(out["seated_qpos"], out["seat_height"]):
+        assert chk.problems(q, float(seat), seated=True) == []
+    rise = H_STAND - out["head_height_seated"]
+    assert rise[:3].min() > rise[3:].max()
+
+
+@pytest.mark.parametrize("height", [0.05, 0.8, 0.44, float("nan")])
+def test_impossible_seat_height_is_a_clear_error(height):
+    with pytest.raises(ValueError, match="feasible seat tops"):
+        pl.generate([height], poses_per_lane=2, seed=0, workers=1, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Loading errors
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_load_round_trip(small, mjm, tmp_path):
+    path = pl.save_library(small, tmp_path / "lib.npz")
+    lib = pl.PoseLibrary.load(path, mjm)
+    assert len(lib) == 8 and lib.lane_heights == pytest.approx([pl.LANE0_SEAT_TOP, 0.36])
+    assert np.array_equal(lib.seated_qpos.numpy(), small["seated_qpos"])
+    assert torch.equal(lib.lane, torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]))
+
+
+def test_load_errors(small, mjm, tmp_path):
+    with pytest.raises(pl.PoseLibraryError, match="not found.*make_pose_library"):
+        pl.PoseLibrary.load(tmp_path / "nope.npz", mjm)
+
+    bad = tmp_path / "garbage.npz"
+    bad.write_bytes(b"this is not a zip file" * 10)
+    with pytest.raises(pl.PoseLibraryError, match="corrupt.*make_pose_library"):
+        pl.PoseLibrary.load(bad, mjm)
+
+    good = pl.save_library(small, tmp_path / "good.npz")
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(pl.PoseLibraryError, match="corrupt"):
+        pl.PoseLibrary.load(trunc, mjm)
+
+    stale = dict(small, meta=dict(small["meta"], generator_version=pl.GENERATOR_VERSION - 1))
+    with pytest.raises(pl.PoseLibraryError, match="stale"):
+        pl.PoseLibrary.load(pl.save_library(stale, tmp_path / "stale.npz"), mjm)
+
+    other = copy.deepcopy(mjm)
+    other.jnt_range[4] = [-1.0, 2.0]  # a knee range changed
+    with pytest.raises(pl.PoseLibraryError, match="another robot model"):
+        pl.PoseLibrary.load(good, other)
+    heavier = copy.deepcopy(mjm)
+    heavier.body_mass[heavier.body("torso_link").id] += 1.0
+    with pytest.raises(pl.PoseLibraryError, match="another robot model"):
+        pl.PoseLibrary.load(good, heavier)
+
+    missing_key = tmp_path / "missing.npz"
+    arrays = {k: v for k, v in small.items() if k not in ("meta", "standing_qpos")}
+    np.savez_compressed(missing_key, meta=np.array(json.dumps(small["meta"])), **arrays)
+    with pytest.raises(pl.PoseLibraryError, match="corrupt"):
+        pl.PoseLibrary.load(missing_key, mjm)
