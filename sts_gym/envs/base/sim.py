@@ -19,6 +19,12 @@ wp.config.log_level = wp.LOG_WARNING
 import mujoco_warp as mjw  # noqa: E402  (after Warp's logging is set)
 
 
+# Overflow bits that mean a buffer ran full (contacts or constraints were dropped). ITERATIONS and
+# LS_ITERATIONS only say the solver stopped at its iteration limit, which is expected with few iterations.
+BUFFER_OVERFLOW = mjw.OverflowType.ALL & ~(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+_NUM_OVERFLOW_BITS = int(mjw.OverflowType.ALL).bit_length()
+
+
 class ContactBufferOverflow(RuntimeError):
     """The contact or constraint buffers were too small for the scene; the message says what to raise."""
 
@@ -73,7 +79,8 @@ class BatchedSim:
         # Overflow bookkeeping stays on the device; `check_overflow` reads it (one sync) when asked.
         self.max_nacon = torch.zeros((), dtype=torch.int32, device=self.torch_device)
         self.max_nefc = torch.zeros((), dtype=torch.int32, device=self.torch_device)
-        self.overflow_bits = torch.zeros((), dtype=torch.int32, device=self.torch_device)
+        self.overflow_seen = torch.zeros(_NUM_OVERFLOW_BITS, dtype=torch.bool, device=self.torch_device)
+        self._bit_shifts = torch.arange(_NUM_OVERFLOW_BITS, dtype=torch.int32, device=self.torch_device)
 
     def _bind_views(self) -> None:
         t = wp.to_torch
@@ -167,7 +174,8 @@ class BatchedSim:
     def _track_buffers(self) -> None:
         torch.maximum(self.max_nacon, self.nacon[0], out=self.max_nacon)
         torch.maximum(self.max_nefc, self.nefc.max(), out=self.max_nefc)
-        self.overflow_bits.bitwise_or_(self.overflow.max())  # not an exact OR of the bits, but nonzero iff any
+        bits = ((self.overflow.unsqueeze(1) >> self._bit_shifts) & 1).amax(dim=0) > 0
+        self.overflow_seen.logical_or_(bits)
 
     def buffer_usage(self) -> dict[str, int]:
         """Peak contact/constraint usage since construction (one host sync)."""
@@ -176,7 +184,7 @@ class BatchedSim:
             "contact_capacity_total": self.naconmax,
             "max_constraints_per_world": int(self.max_nefc),
             "constraint_capacity_per_world": self.opt.njmax,
-            "overflow_bits": int(self.overflow_bits),
+            "overflow_bits": sum(1 << i for i, on in enumerate(self.overflow_seen.tolist()) if on),
         }
 
     def check_overflow(self) -> None:
@@ -184,14 +192,16 @@ class BatchedSim:
         u = self.buffer_usage()
         contacts_full = u["max_contacts_total"] >= u["contact_capacity_total"]
         constraints_full = u["max_constraints_per_world"] >= u["constraint_capacity_per_world"]
-        if not (contacts_full or constraints_full or u["overflow_bits"]):
+        buffer_bits = u["overflow_bits"] & int(BUFFER_OVERFLOW)
+        if not (contacts_full or constraints_full or buffer_bits):
             return
+        names = [b.name for b in mjw.OverflowType if b.value & buffer_bits and b != mjw.OverflowType.ALL]
         per_world = u["max_contacts_total"] / self.nworld
         raise ContactBufferOverflow(
             "MuJoCo Warp ran out of buffer space, so contacts or constraints were dropped and the physics is wrong: "
             f"peak contacts {u['max_contacts_total']} of {u['contact_capacity_total']} "
             f"({per_world:.1f}/world, nconmax={self.opt.nconmax}), peak constraint rows per world "
-            f"{u['max_constraints_per_world']} of njmax={self.opt.njmax}, overflow bits {u['overflow_bits']:#x}. "
+            f"{u['max_constraints_per_world']} of njmax={self.opt.njmax}, overflows: {', '.join(names) or 'none'}. "
             "Raise cfg.sim.nconmax and/or cfg.sim.njmax (e.g. to twice the peak) and restart; nothing saved was "
             "touched."
         )

@@ -1,0 +1,7 @@
+"""Task registration: `import sts_gym.envs` makes every task below available to the task registry."""
+
+from sts_gym.envs.g1.g1_sts import G1Sts
+from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsCfgPPO
+from sts_gym.utils.task_registry import task_registry
+
+task_registry.register("g1_sts", G1Sts, G1StsCfg(), G1StsCfgPPO())

@@ -1,0 +1,96 @@
+"""rsl-rl VecEnv over the batched simulator: buffers, the task's life cycle and `step()`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from sts_gym import STS_GYM_ROOT
+from sts_gym.envs.base.sim import BatchedSim, SimOptions
+
+
+class BaseTask(VecEnv):
+    """Owns the simulator and the rsl-rl buffers; subclasses fill in actions, rewards and observations."""
+
+    def __init__(self, cfg, device: str, headless: bool = True):
+        self.cfg = cfg
+        self.device = device
+        self.headless = headless
+        self.num_envs = int(cfg.env.num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        self.num_actions = int(cfg.env.num_actions)
+        self.dt = cfg.sim.dt * cfg.sim.substeps
+        self.max_episode_length = int(round(cfg.env.episode_length_s / self.dt))
+
+        self.mj_model = self.load_model()
+        self.sim = self.make_sim()
+        n = self.num_envs
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=device)
+        self.reset_buf = torch.ones(n, dtype=torch.bool, device=device)
+        self.time_out_buf = torch.zeros(n, dtype=torch.bool, device=device)
+        self.rew_buf = torch.zeros(n, device=device)
+        self.extras: dict = {}
+        self.common_step_counter = 0
+        self.obs: TensorDict | None = None
+
+    # --------------------------------------------------------------------------------------------- the model
+    def scene_path(self) -> Path:
+        return Path(self.cfg.asset.scene_xml.format(STS_GYM_ROOT=STS_GYM_ROOT))
+
+    def load_model(self) -> mujoco.MjModel:
+        path = self.scene_path()
+        if not path.is_file():
+            raise FileNotFoundError(f"scene file not found: {path} (cfg.asset.scene_xml)")
+        mjm = mujoco.MjModel.from_xml_path(str(path))
+        mjm.opt.timestep = self.cfg.sim.dt
+        self.configure_model(mjm)
+        return mjm
+
+    def make_sim(self):
+        """The batched simulator: MuJoCo Warp (default) or MuJoCo's C simulator (cfg.sim.backend = "mujoco")."""
+        cfg = self.cfg.sim
+        options = SimOptions(
+            nconmax=cfg.nconmax, njmax=cfg.njmax, substeps=cfg.substeps, use_cuda_graph=cfg.use_cuda_graph
+        )
+        backend = getattr(cfg, "backend", "warp")
+        if backend == "warp":
+            return BatchedSim(self.mj_model, self.num_envs, self.device, options)
+        if backend == "mujoco":
+            from sts_gym.eval.mujoco_c import MujocoCSim
+
+            return MujocoCSim(self.mj_model, self.num_envs, self.device, options)
+        raise ValueError(f"cfg.sim.backend must be 'warp' or 'mujoco', got {backend!r}")
+
+    def configure_model(self, mjm: mujoco.MjModel) -> None:
+        """Edit the host model before it goes to the device (gains, options)."""
+
+    # --------------------------------------------------------------------------------------------- VecEnv
+    def get_observations(self) -> TensorDict:
+        assert self.obs is not None
+        return self.obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        self.pre_physics_step(actions)
+        self.sim.step()
+        self.post_physics_step()
+        interval = self.cfg.sim.overflow_check_interval
+        if interval and self.common_step_counter % interval == 0:
+            self.sim.check_overflow()
+        return self.obs, self.rew_buf, self.reset_buf, self.extras
+
+    def pre_physics_step(self, actions: torch.Tensor) -> None:
+        raise NotImplementedError
+
+    def post_physics_step(self) -> None:
+        raise NotImplementedError
+
+    def reset(self) -> TensorDict:
+        """Reset every env (not used by rsl-rl's runner, which resets through dones)."""
+        raise NotImplementedError

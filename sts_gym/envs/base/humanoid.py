@@ -1,0 +1,303 @@
+"""A generic PD-controlled humanoid on the batched simulator.
+
+PD targets (the paper's Eq. 2-3), proprioceptive observations (Eq. 1), terminations, reward terms discovered as
+`_reward_<name>` methods and weighted from `cfg.rewards.scales`, masked resets, and one `post_physics_step` where
+termination, rewards, curricula, resets and observations happen in that order. Nothing in `step()` syncs with
+the host or loops over envs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from sts_gym.envs.base.base_task import BaseTask
+from sts_gym.utils.helpers import class_to_dict
+from sts_gym.envs.base.sim import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
+from sts_gym.utils import math as qmath
+
+GRAVITY = 9.81
+
+
+class Humanoid(BaseTask):
+    def __init__(self, cfg, device: str, headless: bool = True):
+        super().__init__(cfg, device, headless)
+        self._init_indices()
+        self._init_buffers()
+        self._prepare_reward_functions()
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def configure_model(self, mjm) -> None:
+        ctrl = self.cfg.control
+        nu = mjm.nu
+        for name, values in (("action_scale", ctrl.action_scale), ("kp", ctrl.kp), ("kd", ctrl.kd)):
+            if len(values) != nu:
+                raise ValueError(f"cfg.control.{name} has {len(values)} entries; the model has {nu} actuators")
+        kp, kd = np.asarray(ctrl.kp, dtype=float), np.asarray(ctrl.kd, dtype=float)
+        # MuJoCo position actuator: force = kp * ctrl - kp * q - kv * qdot, clamped to forcerange (the G1's limits).
+        mjm.actuator_gainprm[:, 0] = kp
+        mjm.actuator_biasprm[:, 1] = -kp
+        mjm.actuator_biasprm[:, 2] = -kd
+
+    def _init_indices(self) -> None:
+        mjm, a, dev = self.mj_model, self.cfg.asset, self.device
+        names = list(a.joint_names)
+        if len(names) != self.num_actions:
+            raise ValueError(f"cfg.asset.joint_names has {len(names)} joints, cfg.env.num_actions is {self.num_actions}")
+        act_joints = [mjm.joint(int(mjm.actuator_trnid[i, 0])).name for i in range(mjm.nu)]
+        if act_joints != names:
+            raise ValueError("the model's actuators must drive cfg.asset.joint_names in the same order")
+        self.joint_names = names
+        self.qpos_idx = torch.as_tensor(joint_qpos_adr(mjm, names), device=dev)
+        self.dof_idx = torch.as_tensor(joint_dof_adr(mjm, names), device=dev)
+        jnt_ids = [mjm.joint(n).id for n in names]
+        self.q_low = torch.as_tensor(mjm.jnt_range[jnt_ids, 0], dtype=torch.float32, device=dev)
+        self.q_high = torch.as_tensor(mjm.jnt_range[jnt_ids, 1], dtype=torch.float32, device=dev)
+        self.torque_limits = torch.as_tensor(mjm.actuator_forcerange[:, 1], dtype=torch.float32, device=dev)
+        self.kp = torch.as_tensor(self.cfg.control.kp, dtype=torch.float32, device=dev)
+        self.kd = torch.as_tensor(self.cfg.control.kd, dtype=torch.float32, device=dev)
+        self.action_scale = torch.as_tensor(self.cfg.control.action_scale, dtype=torch.float32, device=dev)
+        self.root_body = body_id(mjm, a.root_body)
+        self.torso_body = body_id(mjm, a.torso_body)
+        self.foot_bodies = [body_id(mjm, b) for b in a.foot_bodies]
+        self.head_site = site_id(mjm, a.head_site)
+        self.gyro_slice = sensor_slice(mjm, a.gyro_sensor)
+        self.acc_slice = sensor_slice(mjm, a.acc_sensor)
+        imu_site = int(mjm.sensor_objid[mjm.sensor(a.acc_sensor).id])
+        self.imu_site = imu_site
+
+    def _init_buffers(self) -> None:
+        n, na, dev = self.num_envs, self.num_actions, self.device
+        self.actions = torch.zeros(n, na, device=dev)
+        self.last_actions = torch.zeros(n, na, device=dev)
+        self.last_last_actions = torch.zeros(n, na, device=dev)
+        self.targets = torch.zeros(n, na, device=dev)
+        self.torques_cmd = torch.zeros(n, na, device=dev)  # unclipped PD torque at the start of the control step
+        self.beta_max = torch.ones(n, device=dev)
+        self.terminated_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.just_reset = torch.ones(n, dtype=torch.bool, device=dev)
+        self.com_prev = torch.zeros(n, 3, device=dev)
+        self.head_prev = torch.zeros(n, device=dev)
+        self.obs_noise_scale = self._noise_scale_vec()
+
+    # ------------------------------------------------------------------------------------------ state views
+    @property
+    def dof_pos(self) -> torch.Tensor:
+        return self.sim.qpos[:, self.qpos_idx]
+
+    @property
+    def dof_vel(self) -> torch.Tensor:
+        return self.sim.qvel[:, self.dof_idx]
+
+    @property
+    def torso_quat(self) -> torch.Tensor:
+        return self.sim.xquat[:, self.torso_body]
+
+    @property
+    def applied_torques(self) -> torch.Tensor:
+        return self.sim.actuator_force
+
+    def compute_derived(self) -> None:
+        """Quantities every later stage reads, computed once per step."""
+        self.com = self.sim.subtree_com[:, self.root_body]
+        self.com_vel = (self.com - self.com_prev) / self.dt
+        self.head_height = self.sim.site_xpos[:, self.head_site, 2]
+        self.head_delta = self.head_height - self.head_prev
+        roll, pitch, _ = qmath.quat_to_euler_xyz(self.torso_quat)
+        self.trunk_roll, self.trunk_pitch = roll, pitch
+        self.trunk_tilt = qmath.tilt_angle(self.torso_quat)
+        self.gyro = self.sim.sensordata[:, self.gyro_slice]
+
+    # ------------------------------------------------------------------------------------------ stepping
+    def pre_physics_step(self, actions: torch.Tensor) -> None:
+        clip = self.cfg.control.clip_actions
+        self.last_last_actions.copy_(self.last_actions)
+        self.last_actions.copy_(self.actions)
+        self.actions.copy_(actions.clamp(-clip, clip))
+        q, qd = self.dof_pos, self.dof_vel
+        step = self.actions * self.action_scale * self.beta_max.unsqueeze(1)
+        self.targets = torch.clamp(q + step, self.q_low, self.q_high)
+        self.torques_cmd = self.kp * (self.targets - q) - self.kd * qd
+        self.sim.ctrl.copy_(self.targets)
+        self.apply_external_forces()
+
+    def apply_external_forces(self) -> None:
+        """Hook: write xfrc_applied (e.g. an assist force) before the physics runs."""
+
+    def post_physics_step(self) -> None:
+        self.episode_length_buf += 1
+        self.common_step_counter += 1
+        self.compute_derived()
+        self.check_termination()
+        self.compute_reward()
+        self.update_curriculum()
+        self.reset_idx(self.reset_buf)
+        self.compute_observations()
+        self.com_prev.copy_(self.com)
+        self.head_prev.copy_(self.head_height)
+        self.extras["time_outs"] = self.time_out_buf
+
+    def check_termination(self) -> None:
+        t = self.cfg.termination
+        self.terminated_buf = (
+            (self.com[:, 2] < t.com_z_below)
+            | (self.trunk_roll.abs() > t.abs_roll_above)
+            | (self.trunk_pitch.abs() > t.abs_pitch_above)
+        )
+        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        self.reset_buf = self.terminated_buf | self.time_out_buf
+
+    def update_curriculum(self) -> None:
+        """Hook: curricula that read finished episodes (self.reset_buf) before they are reset."""
+
+    # ------------------------------------------------------------------------------------------ resets
+    def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(qpos, qvel) for every env; reset_idx uses the rows where mask is True."""
+        qpos = torch.as_tensor(self.mj_model.qpos0, dtype=torch.float32, device=self.device)
+        return qpos.expand(self.num_envs, -1), torch.zeros(self.num_envs, self.mj_model.nv, device=self.device)
+
+    def reset_idx(self, mask: torch.Tensor) -> None:
+        """Reset the envs where mask is True, on the device; other envs are untouched."""
+        self.log_finished_episodes(mask)
+        qpos, qvel = self.sample_reset_state(mask)
+        self.sim.reset_worlds(mask, qpos, qvel)
+        self.on_reset(mask)
+        self.sim.kinematics()
+        m1 = mask.unsqueeze(1)
+        for buf in (self.actions, self.last_actions, self.last_last_actions):
+            buf.masked_fill_(m1, 0.0)
+        self.episode_length_buf.masked_fill_(mask, 0)
+        self.just_reset = mask
+        self.compute_derived()
+        self.com_vel = torch.where(m1, 0.0, self.com_vel)  # an env just reset starts at rest
+        self.com_prev = torch.where(m1, self.com, self.com_prev)
+        self.head_prev = torch.where(mask, self.head_height, self.head_prev)
+
+    def on_reset(self, mask: torch.Tensor) -> None:
+        """Hook: per-world model fields and task state of the envs being reset (before kinematics)."""
+
+    def reset(self) -> TensorDict:
+        all_envs = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        self.compute_derived()  # reset_idx logs the state it replaces
+        self.reset_idx(all_envs)
+        self.compute_observations()
+        self.com_prev.copy_(self.com)
+        self.head_prev.copy_(self.head_height)
+        return self.obs
+
+    # ------------------------------------------------------------------------------------------ observations
+    def imu_readings(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Torso gyro and accelerometer; an env just reset starts at rest, so it reads zero rate and gravity."""
+        gyro = self.sim.sensordata[:, self.gyro_slice]
+        acc = self.sim.sensordata[:, self.acc_slice]
+        site_rot = self.sim.site_xmat[:, self.imu_site].reshape(-1, 3, 3)
+        acc_at_rest = GRAVITY * site_rot[:, 2, :]  # R^T (0, 0, g): the world z axis in the site frame
+        m = self.just_reset.unsqueeze(1)
+        return torch.where(m, 0.0, gyro), torch.where(m, acc_at_rest, acc)
+
+    def proprioception(self) -> torch.Tensor:
+        """The paper's 97-D vector: [g_b, omega_b, a_b, q, qdot, a_{t-1}, beta_max]."""
+        gyro, acc = self.imu_readings()
+        return torch.cat(
+            (
+                qmath.projected_gravity(self.torso_quat),
+                gyro,
+                acc,
+                self.dof_pos,
+                self.dof_vel,
+                self.actions,
+                self.beta_max.unsqueeze(1),
+            ),
+            dim=1,
+        )
+
+    def privileged_observations(self) -> torch.Tensor:
+        """Extra critic inputs; none for the generic humanoid."""
+        return torch.zeros(self.num_envs, 0, device=self.device)
+
+    def _noise_scale_vec(self) -> torch.Tensor:
+        s, na = self.cfg.noise.scales, self.num_actions
+        parts = [[s.gravity] * 3, [s.gyro] * 3, [s.acc] * 3, [s.dof_pos] * na, [s.dof_vel] * na, [0.0] * na, [0.0]]
+        vec = torch.tensor([v for p in parts for v in p], device=self.device)
+        return vec * self.cfg.noise.scale
+
+    def compute_observations(self) -> None:
+        policy = self.proprioception()
+        critic = torch.cat((policy, self.privileged_observations()), dim=1)
+        if self.cfg.noise.add_noise:
+            policy = policy + (2 * torch.rand_like(policy) - 1) * self.obs_noise_scale
+        clip = self.cfg.normalization.clip_observations
+        self.obs = TensorDict(
+            {"policy": policy.clamp(-clip, clip), "critic": critic.clamp(-clip, clip)},
+            batch_size=[self.num_envs],
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------------------------------ rewards
+    def _prepare_reward_functions(self) -> None:
+        """Every non-zero scale in cfg.rewards.scales names a `_reward_<name>` method."""
+        scales = {k: float(v) for k, v in class_to_dict(self.cfg.rewards.scales).items() if v != 0}
+        missing = [k for k in scales if not hasattr(self, f"_reward_{k}")]
+        if missing:
+            raise AttributeError(f"cfg.rewards.scales names terms with no _reward_<name> method: {missing}")
+        if self.cfg.rewards.scale_by_dt:
+            scales = {k: v * self.dt for k, v in scales.items()}
+        self.reward_scales = scales
+        self.reward_functions = {k: getattr(self, f"_reward_{k}") for k in scales}
+        self.episode_sums = {k: torch.zeros(self.num_envs, device=self.device) for k in scales}
+        self._finished = {k: torch.zeros((), device=self.device) for k in scales}
+        self._finished_count = torch.zeros((), device=self.device)
+
+    def reward_mask(self, name: str) -> torch.Tensor | None:
+        """Hook: a per-env 0/1 weight that gates a term (e.g. a rise stage); None = always on."""
+        return None
+
+    def compute_reward(self) -> None:
+        self.rew_buf = torch.zeros(self.num_envs, device=self.device)
+        for name, fn in self.reward_functions.items():
+            rew = fn() * self.reward_scales[name]
+            mask = self.reward_mask(name)
+            if mask is not None:
+                rew = rew * mask
+            self.rew_buf += rew
+            self.episode_sums[name] += rew
+        if self.cfg.rewards.clip_total_below_zero:
+            self.rew_buf.clamp_(min=0.0)
+        self.rew_buf = self.transform_reward(self.rew_buf)
+
+    def transform_reward(self, rew: torch.Tensor) -> torch.Tensor:
+        """Hook: reward normalisation."""
+        return rew
+
+    def log_finished_episodes(self, mask: torch.Tensor) -> None:
+        """Per-term episode sums of finished episodes, averaged over a window of steps, on the device.
+
+        rsl-rl averages every `extras["log"]` entry it sees in an iteration, so the window mean is published once
+        per `cfg.env.log_interval` steps (no host sync to ask whether an env finished).
+        """
+        w = mask.float()
+        self._finished_count += w.sum()
+        for name, sums in self.episode_sums.items():
+            self._finished[name] += (sums * w).sum()
+            sums.masked_fill_(mask, 0.0)
+        interval = getattr(self.cfg.env, "log_interval", 24)
+        self.extras["log"] = self.step_log()
+        if self.common_step_counter % interval == 0:
+            denom = self._finished_count.clamp(min=1.0)
+            for name in self.episode_sums:
+                self.extras["log"][f"Episode/rew_{name}"] = self._finished[name] / denom / self.cfg.env.episode_length_s
+                self._finished[name].zero_()
+            self.extras["log"]["Episode/num_finished"] = self._finished_count.clone()
+            self._finished_count.zero_()
+
+    def step_log(self) -> dict[str, torch.Tensor]:
+        """Hook: device scalars logged every step (rsl-rl averages them over the iteration)."""
+        return {}
+
+    # ------------------------------------------------------------------------------------------ generic terms
+    def _reward_survival(self) -> torch.Tensor:
+        return torch.ones(self.num_envs, device=self.device)
+
+    def _reward_termination(self) -> torch.Tensor:
+        return self.terminated_buf.float()

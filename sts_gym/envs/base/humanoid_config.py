@@ -1,0 +1,124 @@
+"""Configuration of a generic PD-controlled humanoid task and its PPO runner (legged_gym-style nesting)."""
+
+from __future__ import annotations
+
+from sts_gym.envs.base.base_config import BaseConfig
+
+
+class HumanoidCfg(BaseConfig):
+    seed = 1
+    ablation: str | None = None
+    ablations: tuple[str, ...] = ()
+
+    def apply_ablation(self, name: str | None) -> None:
+        """Switch off one component of the method (a task's config defines which); None = the full method."""
+        if name is not None:
+            raise ValueError(f"this task defines no ablations (asked for {name!r})")
+
+    class env:
+        num_envs = 4096
+        episode_length_s = 40.0
+        num_actions = 29
+
+    class asset:
+        scene_xml = "{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml"
+        joint_names: list[str] = []  # policy order; filled by the robot's config
+        root_body = "pelvis"
+        torso_body = "torso_link"
+        head_site = "head"
+        gyro_sensor = "imu_gyro"
+        acc_sensor = "imu_acc"
+        foot_bodies = ["left_ankle_roll_link", "right_ankle_roll_link"]
+
+    class control:
+        # u = clip(q + a * action_scale * beta_max, q_min, q_max); tau = kp (u - q) - kd qdot inside the physics
+        action_scale: list[float] = []
+        kp: list[float] = []
+        kd: list[float] = []
+        clip_actions = 1.0
+
+    class termination:
+        com_z_below = 0.35  # m
+        abs_roll_above = 0.5  # rad, trunk
+        abs_pitch_above = 1.0  # rad, trunk
+
+    class rewards:
+        class scales:
+            pass
+
+        scale_by_dt = False  # the paper's weights are per control step
+        clip_total_below_zero = False
+
+    class normalization:
+        clip_observations = 100.0
+
+    class noise:
+        add_noise = False
+        scale = 1.0
+
+        class scales:
+            gravity = 0.05
+            gyro = 0.2
+            acc = 0.5
+            dof_pos = 0.01
+            dof_vel = 1.5
+
+    class sim:
+        backend = "warp"  # or "mujoco": MuJoCo's C simulator on the CPU (sim-to-sim checks)
+        dt = 0.002
+        substeps = 10  # policy at 1 / (dt * substeps) = 50 Hz
+        nconmax = 48
+        njmax = 192
+        use_cuda_graph = True
+        overflow_check_interval = 24  # control steps between host-side buffer checks
+
+
+class HumanoidCfgPPO(BaseConfig):
+    seed = 1
+    runner_class_name = "sts_gym.utils.runner:StsRunner"
+
+    class runner:
+        num_steps_per_env = 24
+        max_iterations = 1500
+        save_interval = 50
+        experiment_name = "humanoid"
+        run_name = ""
+        resume = False
+        load_run = -1
+        checkpoint = -1
+        logger = "tensorboard"
+        check_for_nan = True
+
+    obs_groups = {"actor": ["policy"], "critic": ["critic"]}
+
+    class algorithm:
+        class_name = "PPO"
+        num_learning_epochs = 5
+        num_mini_batches = 4
+        clip_param = 0.2
+        gamma = 0.99
+        lam = 0.95
+        value_loss_coef = 1.0
+        entropy_coef = 0.005
+        learning_rate = 1.0e-3
+        max_grad_norm = 1.0
+        use_clipped_value_loss = True
+        schedule = "adaptive"
+        desired_kl = 0.01
+
+    class actor:
+        class_name = "MLPModel"
+        hidden_dims = [512, 256, 128]
+        activation = "elu"
+        obs_normalization = True
+
+        class distribution_cfg:
+            class_name = "GaussianDistribution"
+            init_std = 0.8
+            std_type = "scalar"
+
+    class critic:
+        class_name = "MLPModel"
+        hidden_dims = [512, 256, 128]
+        activation = "elu"
+        obs_normalization = True

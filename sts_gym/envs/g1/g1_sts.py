@@ -1,0 +1,328 @@
+"""G1 sit-to-stand (the paper's method): rise-fraction staged rewards, measured-COP and angular-momentum
+shaping, pelvis assist force, and the coupled assist / chair-height curriculum, all batched on the device."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from sts_gym import STS_GYM_ROOT
+from sts_gym.envs.base.humanoid import Humanoid
+from sts_gym.envs.base.sim import geom_id, sensor_slice, site_id
+from sts_gym.sts.cop import centre_of_pressure, support_hull_centroid
+from sts_gym.sts.curriculum import AssistCurriculum
+from sts_gym.sts.pose_library import PoseLibrary
+from sts_gym.utils import math as qmath
+from sts_gym.utils.helpers import class_to_dict
+
+STAGES = ("common", "rising", "rise_low", "standing")
+FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
+
+
+class RunningReturnScaler:
+    """Divides rewards by the running std of the discounted return (as in VecNormalize), on the device."""
+
+    def __init__(self, num_envs: int, device: str, gamma: float, clip: float):
+        self.gamma, self.clip = gamma, clip
+        self.ret = torch.zeros(num_envs, device=device)
+        self.mean = torch.zeros((), dtype=torch.float64, device=device)
+        self.var = torch.ones((), dtype=torch.float64, device=device)
+        self.count = torch.full((), 1e-4, dtype=torch.float64, device=device)
+
+    def __call__(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        self.ret = self.ret * self.gamma + rew
+        x = self.ret.double()
+        b_mean, b_var, b_n = x.mean(), x.var(unbiased=False), x.numel()
+        delta, tot = b_mean - self.mean, self.count + b_n
+        m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
+        self.mean, self.var, self.count = self.mean + delta * b_n / tot, m2 / tot, tot
+        self.ret = self.ret.masked_fill(done, 0.0)
+        return (rew / torch.sqrt(self.var.float() + 1e-8)).clamp(-self.clip, self.clip)
+
+    def state_dict(self) -> dict:
+        return {"mean": float(self.mean), "var": float(self.var), "count": float(self.count)}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.mean.fill_(d["mean"])
+        self.var.fill_(d["var"])
+        self.count.fill_(d["count"])
+
+
+class G1Sts(Humanoid):
+    def __init__(self, cfg, device: str, headless: bool = True):
+        super().__init__(cfg, device, headless)
+        self._init_task()
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def _init_task(self) -> None:
+        mjm, a, dev, n = self.mj_model, self.cfg.asset, self.device, self.num_envs
+        path = Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
+        self.poses = PoseLibrary.load(path, mjm, device=dev)
+        self.num_lanes = len(self.poses.lane_heights)
+        self.seat_geom = geom_id(mjm, a.seat_geom)
+        self.seat_half_height = float(mjm.geom_size[self.seat_geom, 2])
+        self.seat_xy = torch.as_tensor(mjm.geom_pos[self.seat_geom, :2], dtype=torch.float32, device=dev)
+        touch = [*a.foot_touch_sensors, a.pelvis_touch_sensor]
+        self.touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in touch], device=dev)
+        self.touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in touch], device=dev)
+        self.foot_sites = torch.tensor([site_id(mjm, s) for s in a.foot_sites], device=dev)
+        self._init_brace_pairs()
+        self._init_mirror()
+
+        lane0 = self.poses.head_height_seated[self.poses.lane == 0]
+        r = self.cfg.rise
+        self.h0_lane0 = float(lane0.mean())
+        gate = self.h0_lane0 + self.cfg.curriculum.gate_rise_fraction * (r.h_stand - self.h0_lane0)
+        self.curriculum = AssistCurriculum(n, dev, cfg=self.cfg.curriculum, gate_height=gate, num_lanes=self.num_lanes)
+        # rise_frac_off ablation: the stage boundaries as absolute head heights, fitted to the base chair.
+        self.abs_low = self.h0_lane0 + r.low_below * (r.h_stand - self.h0_lane0)
+        self.abs_standing = self.h0_lane0 + r.standing_from * (r.h_stand - self.h0_lane0)
+
+        rw = self.cfg.rewards
+        self.reward_scaler = (
+            RunningReturnScaler(n, dev, rw.normalize_gamma, rw.normalize_clip) if rw.normalize else None
+        )
+        stages = class_to_dict(rw.stages)
+        bad = {k: v for k, v in stages.items() if v not in STAGES}
+        if bad:
+            raise ValueError(f"cfg.rewards.stages: unknown stages {bad}; use one of {STAGES}")
+        self.reward_stage = {name: stages.get(name, "common") for name in self.reward_scales}
+
+        self.lane = torch.zeros(n, dtype=torch.long, device=dev)
+        self.pose_idx = torch.zeros(n, dtype=torch.long, device=dev)
+        self.h0 = torch.zeros(n, device=dev)
+        self.seat_height = torch.zeros(n, device=dev)
+        self.q_ref = torch.zeros(n, self.num_actions, device=dev)
+        self.forced_lanes: torch.Tensor | None = None
+        self.evaluation = False
+
+    def _init_brace_pairs(self) -> None:
+        """Geom pairs (environment, non-foot robot geom) whose contacts the anti-brace term counts."""
+        mjm = self.mj_model
+        env_geom = torch.zeros(mjm.ngeom, dtype=torch.bool)
+        env_geom[[geom_id(mjm, "floor"), self.seat_geom]] = True
+        foot_bodies = set(self.foot_bodies)
+        robot = torch.tensor([mjm.geom_bodyid[g] != 0 for g in range(mjm.ngeom)])
+        foot = torch.tensor([int(mjm.geom_bodyid[g]) in foot_bodies for g in range(mjm.ngeom)])
+        non_foot = robot & ~foot
+        pair = (env_geom[:, None] & non_foot[None, :]) | (non_foot[:, None] & env_geom[None, :])
+        self.brace_pairs = pair.to(self.device)
+
+    def _init_mirror(self) -> None:
+        """Left/right joint pairs and the sign that makes the mirror error zero for a symmetric pose."""
+        names = self.joint_names
+        left = [i for i, n in enumerate(names) if n.startswith("left_")]
+        if self.cfg.rewards.symmetry_joints == "legs":
+            left = [i for i in left if any(k in names[i] for k in ("hip", "knee", "ankle"))]
+        right = [names.index("right_" + names[i].removeprefix("left_")) for i in left]
+        # pitch-like joints mirror to the same angle, roll/yaw joints to the opposite one
+        sign = [1.0 if ("pitch" in names[i] or "knee" in names[i] or "elbow" in names[i]) else -1.0 for i in left]
+        self.mirror_left = torch.tensor(left, device=self.device)
+        self.mirror_right = torch.tensor(right, device=self.device)
+        self.mirror_sign = torch.tensor(sign, device=self.device)
+        self.waist_yaw_idx = names.index("waist_yaw_joint")
+
+    # ------------------------------------------------------------------------------------------ resets
+    def set_evaluation_mode(self, lanes: torch.Tensor | None = None, poses: PoseLibrary | None = None) -> None:
+        """The paper's evaluator: no assist force, no observation noise, beta_max as loaded.
+
+        `lanes` (N,) fixes each env's chair lane (default: any lane of the library); `poses` swaps in another
+        library, e.g. one generated for unseen seat heights.
+        """
+        if poses is not None:
+            self.poses = poses.to(self.device)
+            self.num_lanes = len(self.poses.lane_heights)
+        self.evaluation = True
+        self.curriculum.set_eval_state(f_max=0.0)
+        self.cfg.noise.add_noise = False
+        if lanes is not None:
+            lanes = torch.as_tensor(lanes, dtype=torch.long, device=self.device)
+            if lanes.shape != (self.num_envs,) or int(lanes.min()) < 0 or int(lanes.max()) >= self.num_lanes:
+                raise ValueError(f"lanes must be ({self.num_envs},) values in 0..{self.num_lanes - 1}")
+        self.forced_lanes = lanes
+
+    def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.forced_lanes is not None:
+            lanes = self.forced_lanes
+        elif self.evaluation:
+            lanes = torch.randint(0, self.num_lanes, (self.num_envs,), device=self.device)
+        else:
+            lanes = self.curriculum.sample_lanes(self.num_envs)
+        idx = self.poses.sample(lanes)
+        self.lane = torch.where(mask, lanes, self.lane)
+        self.pose_idx = torch.where(mask, idx, self.pose_idx)
+        qpos = self.poses.seated_qpos[self.pose_idx]
+        return qpos, torch.zeros(self.num_envs, self.mj_model.nv, device=self.device)
+
+    def on_reset(self, mask: torch.Tensor) -> None:
+        p = self.poses
+        self.h0 = p.head_height_seated[self.pose_idx]
+        self.seat_height = p.seat_height[self.pose_idx]
+        self.q_ref = p.standing_qpos[self.pose_idx][:, self.qpos_idx]
+        seat_pos = torch.cat(
+            (self.seat_xy.expand(self.num_envs, 2), (self.seat_height - self.seat_half_height).unsqueeze(1)), dim=1
+        )
+        self.sim.set_static_geom_pos(self.seat_geom, seat_pos)
+        self.curriculum.reset_envs(mask)
+
+    # ------------------------------------------------------------------------------------------ stepping
+    def apply_external_forces(self) -> None:
+        if self.cfg.assist.enabled:
+            self.sim.xfrc_applied[:, self.root_body, 2] = self.curriculum.f_max
+
+    def compute_derived(self) -> None:
+        super().compute_derived()
+        r = self.cfg.rise
+        if r.use_rise_fraction:
+            self.rho = (self.head_height - self.h0) / torch.clamp(r.h_stand - self.h0, min=r.eps)
+            low, standing = self.rho < r.low_below, self.rho >= r.standing_from
+        else:
+            self.rho = (self.head_height - self.h0_lane0) / max(r.h_stand - self.h0_lane0, r.eps)
+            low, standing = self.head_height < self.abs_low, self.head_height >= self.abs_standing
+        self.stage_mask = {
+            "common": None,
+            "rising": (~standing).float(),
+            "rise_low": low.float(),
+            "standing": standing.float(),
+        }
+        self.rise_low = low
+
+        sites = self.sim.site_xpos
+        self.touch_force = self.sim.sensordata[:, self.touch_idx]
+        self.touch_pos = sites[:, self.touch_sites]
+        feet = sites[:, self.foot_sites]  # (N, 2, 3)
+        self.feet_mid = feet.mean(dim=1)
+        self.foot_height = feet[:, :, 2]
+        self.cop = centre_of_pressure(self.touch_force, self.touch_pos, self.feet_mid)[:, :2]
+        corners_xy = self.touch_pos[:, :8, :2]
+        self.foot_corner_contact = self.touch_force[:, :8] > FOOT_CONTACT_FORCE
+        self.hull_centroid = support_hull_centroid(corners_xy, self.foot_corner_contact, self.feet_mid[:, :2])
+        self.seat_point = self.touch_pos[:, 8, :2]
+        foot_quat = self.sim.xquat[:, self.foot_bodies]
+        self.foot_tilt = qmath.tilt_angle(foot_quat).sum(dim=1)
+
+    def reward_mask(self, name: str) -> torch.Tensor | None:
+        return self.stage_mask[self.reward_stage[name]]
+
+    def transform_reward(self, rew: torch.Tensor) -> torch.Tensor:
+        if self.reward_scaler is None:
+            return rew
+        return self.reward_scaler(rew, self.reset_buf)
+
+    def update_curriculum(self) -> None:
+        cur = self.curriculum
+        cur.record_head_height(self.head_height)
+        cur.update(self.reset_buf)
+        self.beta_max.copy_(cur.beta_max.expand(self.num_envs))
+
+    def privileged_observations(self) -> torch.Tensor:
+        """Critic-only: rise state, contact state, assist force and the chair."""
+        n = self.num_envs
+        return torch.cat(
+            (
+                self.head_height.unsqueeze(1),
+                self.rho.unsqueeze(1),
+                (self.cop - self.feet_mid[:, :2]),
+                (self.hull_centroid - self.feet_mid[:, :2]),
+                self.touch_force / 100.0,
+                self.com_vel,
+                self.seat_height.unsqueeze(1),
+                self.curriculum.f_max.expand(n, 1) / 100.0,
+            ),
+            dim=1,
+        )
+
+    def step_log(self) -> dict[str, torch.Tensor]:
+        log = dict(self.curriculum.log_dict())
+        log["Task/head_height"] = self.head_height.mean()
+        log["Task/rise_fraction"] = self.rho.mean()
+        log["Task/standing_fraction"] = self.stage_mask["standing"].mean()
+        return log
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """What a resumed run needs to continue where this one stopped (curriculum, reward scaler)."""
+        out = {"curriculum": self.curriculum.state_dict()}
+        if self.reward_scaler is not None:
+            out["reward_scaler"] = self.reward_scaler.state_dict()
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        self.curriculum.load_state_dict(state["curriculum"])
+        if self.reward_scaler is not None and "reward_scaler" in state:
+            self.reward_scaler.load_state_dict(state["reward_scaler"])
+        self.beta_max.copy_(self.curriculum.beta_max.expand(self.num_envs))
+
+    # ------------------------------------------------------------------------------------------ rewards: common
+    def _reward_roll(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.roll * self.trunk_roll**2)
+
+    def _reward_waist_yaw(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.waist_yaw * self.dof_pos[:, self.waist_yaw_idx] ** 2)
+
+    def _reward_foot_contact(self) -> torch.Tensor:
+        d = self.foot_height.clamp(min=0.0).sum(dim=1)
+        return torch.exp(-self.cfg.rewards.coefficients.foot_contact * d)
+
+    def _reward_spin(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.spin * (self.gyro[:, 0] ** 2 + self.gyro[:, 2] ** 2))
+
+    def _reward_symmetry(self) -> torch.Tensor:
+        q = self.dof_pos
+        err = q[:, self.mirror_left] - self.mirror_sign * q[:, self.mirror_right]
+        return torch.exp(-self.cfg.rewards.coefficients.symmetry * (err**2).sum(dim=1))
+
+    def _reward_ankle_flat(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.ankle_flat * self.foot_tilt)
+
+    def _reward_smoothness(self) -> torch.Tensor:
+        c = self.cfg.rewards.coefficients
+        rate = torch.linalg.vector_norm(self.actions - self.last_actions, dim=1)
+        acc = torch.linalg.vector_norm(self.actions - 2 * self.last_actions + self.last_last_actions, dim=1)
+        speed = torch.linalg.vector_norm(self.dof_vel, dim=1)
+        power = torch.linalg.vector_norm(self.applied_torques * self.dof_vel, dim=1)
+        return -c.action_rate * rate - c.action_acc * acc - c.joint_speed * speed - c.power * power
+
+    def _reward_anti_brace(self) -> torch.Tensor:
+        return self.sim.count_contacts(self.brace_pairs)
+
+    # ------------------------------------------------------------------------------------------ rewards: rising
+    def _reward_progress(self) -> torch.Tensor:
+        c = self.cfg.rewards.coefficients
+        return torch.clamp(c.progress_gain * self.head_delta, *c.progress_clip)
+
+    def _reward_head_height_rise(self) -> torch.Tensor:
+        h_s = self.cfg.rise.h_stand
+        return torch.exp(-self.cfg.rewards.coefficients.head_height_rise * (self.head_height - h_s) ** 2)
+
+    def _reward_cop_centring(self) -> torch.Tensor:
+        ref = torch.where(
+            self.rise_low.unsqueeze(1), 0.5 * (self.seat_point + self.feet_mid[:, :2]), self.hull_centroid
+        )
+        return torch.exp(-self.cfg.rewards.coefficients.cop_centring * ((self.cop - ref) ** 2).sum(dim=1))
+
+    def _reward_pitch_rate(self) -> torch.Tensor:
+        wy = self.gyro[:, 1]
+        return wy * wy.abs()
+
+    # ------------------------------------------------------------------------------------------ rewards: standing
+    def _reward_head_height_stand(self) -> torch.Tensor:
+        h_s = self.cfg.rise.h_stand
+        return torch.exp(-self.cfg.rewards.coefficients.head_height_stand * (self.head_height - h_s) ** 2)
+
+    def _reward_torso_pitch(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.torso_pitch * self.trunk_pitch**2)
+
+    def _reward_zmp(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.zmp * ((self.cop - self.hull_centroid) ** 2).sum(dim=1))
+
+    def _reward_pose(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.pose * ((self.dof_pos - self.q_ref) ** 2).sum(dim=1))
+
+    def _reward_pitch_damp(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.pitch_damp * self.gyro[:, 1] ** 2)
+
+    def _reward_com_velocity(self) -> torch.Tensor:
+        return torch.exp(-self.cfg.rewards.coefficients.com_velocity * (self.com_vel[:, :2] ** 2).sum(dim=1))

@@ -1,0 +1,261 @@
+"""The g1_sts env on Warp's CPU device: observations, rewards on crafted states, stages, terminations, resets."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import sts_gym.envs  # noqa: F401
+from sts_gym.envs.g1.g1_sts_config import G1StsCfg
+from sts_gym.utils import math as qmath
+from sts_gym.utils.helpers import get_args
+from sts_gym.utils.task_registry import task_registry
+
+N = 4
+
+
+def make_env(cfg: G1StsCfg | None = None, n: int = N):
+    cfg = cfg or task_registry.get_cfgs("g1_sts")[0]
+    cfg.rewards.normalize = False
+    env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", str(n), "--device", "cpu"]), env_cfg=cfg)
+    return env
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env()
+
+
+def set_state(env, qpos: torch.Tensor, qvel: torch.Tensor | None = None) -> None:
+    """Put every world into a crafted state and recompute everything the rewards read."""
+    env.sim.qpos.copy_(qpos)
+    env.sim.qvel.copy_(torch.zeros_like(env.sim.qvel) if qvel is None else qvel)
+    env.sim.forward()
+    env.compute_derived()
+
+
+def standing_qpos(env) -> torch.Tensor:
+    return env.poses.standing_qpos[env.pose_idx].clone()
+
+
+def test_observation_is_the_papers_97_vector(env):
+    obs = env.get_observations()
+    assert obs["policy"].shape == (N, 97)
+    assert obs["critic"].shape[0] == N and obs["critic"].shape[1] > 97
+    p = obs["policy"]
+    torch.testing.assert_close(p[:, 9:38], env.dof_pos)  # q after g_b, omega_b, a_b
+    torch.testing.assert_close(p[:, -1], env.beta_max)
+    assert torch.isfinite(obs["critic"]).all()
+
+
+def test_reset_starts_from_library_poses(env):
+    env.reset()
+    torch.testing.assert_close(env.sim.qpos, env.poses.seated_qpos[env.pose_idx])
+    torch.testing.assert_close(env.seat_height, env.poses.seat_height[env.pose_idx])
+    seat_top = env.sim.geom_xpos[:, env.seat_geom, 2] + env.seat_half_height
+    torch.testing.assert_close(seat_top, env.seat_height)
+    assert (env.lane == 0).all(), "F_max = 200 N unlocks lane 0 only"
+    torch.testing.assert_close(env.head_height, env.h0, atol=1e-4, rtol=0)
+    assert env.rho.abs().max() < 1e-3
+
+
+def test_step_runs_and_stays_finite(env):
+    env.reset()
+    for _ in range(3):
+        obs, rew, done, extras = env.step(torch.zeros(N, 29))
+    assert torch.isfinite(rew).all() and torch.isfinite(obs["policy"]).all()
+    assert extras["time_outs"].dtype == torch.bool
+    assert "Curriculum/f_max" in extras["log"]
+    assert float(extras["log"]["Curriculum/f_max"]) == 200.0
+
+
+def test_seated_state_rewards(env):
+    env.reset()
+    env.sim.forward()  # contacts and touch sensors of the seated start
+    env.compute_derived()
+    assert (env.stage_mask["rise_low"] == 1).all() and (env.stage_mask["standing"] == 0).all()
+    # The seated robot touches the seat with non-foot bodies: the anti-brace term counts them.
+    assert (env._reward_anti_brace() >= 1).all()
+    # Rise-low COP reference: halfway between the seat contact and the feet midpoint.
+    assert env.touch_force[:, 8].min() > 1.0, "the pelvis zone carries weight when seated"
+
+
+def test_standing_state_rewards(env):
+    env.reset()
+    set_state(env, standing_qpos(env))
+    env.q_ref = env.dof_pos.clone()
+    assert (env.stage_mask["standing"] == 1).all()
+    torch.testing.assert_close(env._reward_pose(), torch.ones(N))
+    h = env.head_height
+    torch.testing.assert_close(env._reward_head_height_stand(), torch.exp(-30 * (h - 1.3236) ** 2))
+    assert (env._reward_head_height_stand() > 0.95).all()
+    torch.testing.assert_close(env._reward_survival(), torch.ones(N))
+
+
+def test_roll_and_pitch_terms_follow_the_trunk(env):
+    env.reset()
+    q = standing_qpos(env)
+    roll = torch.tensor([0.0, 0.1, 0.2, -0.3])
+    q[:, 3:7] = qmath.quat_from_euler_xyz(roll, torch.zeros(N), torch.zeros(N))
+    q[:, 2] += 0.3  # in the air, so nothing but the trunk angle matters
+    set_state(env, q)
+    torch.testing.assert_close(env.trunk_roll, roll, atol=2e-3, rtol=0)  # waist joints of the reference pose
+    torch.testing.assert_close(env._reward_roll(), torch.exp(-10 * env.trunk_roll**2))
+    torch.testing.assert_close(env._reward_torso_pitch(), torch.exp(-20 * env.trunk_pitch**2))
+
+
+def test_waist_yaw_symmetry_and_foot_terms(env):
+    env.reset()
+    q = standing_qpos(env)
+    i_yaw = env.qpos_idx[env.joint_names.index("waist_yaw_joint")]
+    i_lknee = env.qpos_idx[env.joint_names.index("left_knee_joint")]
+    i_rknee = env.qpos_idx[env.joint_names.index("right_knee_joint")]
+    q[:, i_yaw] = 0.3
+    q[:, i_lknee] = q[:, i_rknee] + 0.2  # a 0.2 rad mirror error on the knees only
+    set_state(env, q)
+    torch.testing.assert_close(env._reward_waist_yaw(), torch.full((N,), math.exp(-10 * 0.09)))
+    base = standing_qpos(env)
+    lp, rp = base[:, env.qpos_idx[env.mirror_left]], base[:, env.qpos_idx[env.mirror_right]]
+    base_err = ((lp - env.mirror_sign * rp) ** 2).sum(dim=1)  # the reference stance's own asymmetry
+    assert (env._reward_symmetry() < torch.exp(-5 * base_err)).all()
+    # Lift the whole robot 5 cm: both soles are 5 cm up (plus their standing height), so the term drops.
+    q = standing_qpos(env)
+    set_state(env, q)
+    flat = env._reward_foot_contact()
+    lifted = (env.foot_height + 0.05).clamp(min=0).sum(dim=1)
+    q[:, 2] += 0.05
+    set_state(env, q)
+    torch.testing.assert_close(env._reward_foot_contact(), torch.exp(-50 * lifted), atol=1e-4, rtol=1e-3)
+    assert (env._reward_foot_contact() < flat).all()
+    torch.testing.assert_close(env._reward_ankle_flat(), torch.exp(-10 * env.foot_tilt))
+
+
+def test_spin_pitch_rate_and_damping_read_the_torso_gyro(env):
+    env.reset()
+    q = standing_qpos(env)
+    q[:, 2] += 0.3
+    qvel = torch.zeros_like(env.sim.qvel)
+    wy = torch.tensor([0.0, 0.5, -0.5, 1.0])
+    qvel[:, 4] = wy  # free-joint angular velocity about the (upright) pelvis y axis
+    qvel[:, 3] = 0.2
+    set_state(env, q, qvel)
+    gyro = env.gyro
+    torch.testing.assert_close(gyro[:, 1], wy, atol=0.05, rtol=0)
+    torch.testing.assert_close(env._reward_pitch_rate(), gyro[:, 1] * gyro[:, 1].abs())
+    torch.testing.assert_close(env._reward_pitch_damp(), torch.exp(-5 * gyro[:, 1] ** 2))
+    torch.testing.assert_close(env._reward_spin(), torch.exp(-0.5 * (gyro[:, 0] ** 2 + gyro[:, 2] ** 2)))
+
+
+def test_progress_smoothness_and_com_velocity(env):
+    env.reset()
+    env.head_delta = torch.tensor([0.001, -0.01, 0.05, 0.0])
+    torch.testing.assert_close(env._reward_progress(), torch.tensor([0.3, -1.0, 5.0, 0.0]))
+    env.actions = torch.zeros(N, 29)
+    env.last_actions = torch.zeros(N, 29)
+    env.last_last_actions = torch.zeros(N, 29)
+    env.actions[0, 0] = 1.0  # |da| = 1, |d2a| = 1
+    env.sim.qvel.zero_()
+    torch.testing.assert_close(env._reward_smoothness()[0], torch.tensor(-0.2))
+    env.com_vel = torch.tensor([[0.3, 0.4, 1.0]] * N)
+    torch.testing.assert_close(env._reward_com_velocity(), torch.full((N,), math.exp(-5 * 0.25)))
+
+
+def test_cop_terms_use_the_stage_reference(env):
+    env.reset()
+    env.sim.forward()
+    env.compute_derived()
+    ref = 0.5 * (env.seat_point + env.feet_mid[:, :2])
+    torch.testing.assert_close(env._reward_cop_centring(), torch.exp(-15 * ((env.cop - ref) ** 2).sum(dim=1)))
+    set_state(env, standing_qpos(env))
+    assert (env.foot_corner_contact.sum(dim=1) >= 3).all()
+    torch.testing.assert_close(
+        env._reward_zmp(), torch.exp(-15 * ((env.cop - env.hull_centroid) ** 2).sum(dim=1))
+    )
+    assert (env._reward_zmp() > 0.9).all(), "standing COP is near the support centroid"
+
+
+def test_stage_selection_by_rise_fraction_is_chair_independent(env):
+    env.reset()
+    h_s = 1.3236
+    env.h0 = torch.tensor([1.00, 1.00, 1.08, 1.08])
+    rho = torch.tensor([0.05, 0.5, 0.05, 0.9])
+    q = standing_qpos(env)
+    set_state(env, q)
+    shift = env.h0 + rho * (h_s - env.h0) - env.head_height
+    q[:, 2] += shift
+    set_state(env, q)
+    torch.testing.assert_close(env.rho, rho, atol=1e-4, rtol=0)
+    assert env.stage_mask["rise_low"].tolist() == [1, 0, 1, 0]
+    assert env.stage_mask["rising"].tolist() == [1, 1, 1, 0]
+    assert env.stage_mask["standing"].tolist() == [0, 0, 0, 1]
+
+
+def test_rise_frac_off_uses_absolute_heights():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.apply_ablation("rise_frac_off")
+    env = make_env(cfg, n=2)
+    q = env.poses.standing_qpos[env.pose_idx].clone()
+    set_state(env, q)
+    env.h0 = torch.tensor([1.00, 1.10])
+    env.compute_derived()
+    # Same head height, different seated heads: with absolute thresholds the stage is the same.
+    assert env.stage_mask["standing"][0] == env.stage_mask["standing"][1]
+
+
+def test_ablation_switches():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.apply_ablation("cop_off")
+    assert cfg.rewards.scales.cop_centring == 0 and cfg.rewards.scales.zmp == 0
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.apply_ablation("omega_off")
+    assert cfg.rewards.scales.pitch_rate == 0
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.apply_ablation("schedule_off")
+    assert cfg.curriculum.schedule is False
+    with pytest.raises(ValueError, match="unknown ablation"):
+        task_registry.get_cfgs("g1_sts")[0].apply_ablation("nope")
+
+
+def test_termination_and_time_out():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.env.episode_length_s = 0.06  # 3 control steps
+    env = make_env(cfg, n=2)
+    dones = []
+    for _ in range(3):
+        _, _, done, extras = env.step(torch.zeros(2, 29))
+        dones.append(done.clone())
+    assert dones[-1].all() and extras["time_outs"].all()
+    assert (env.episode_length_buf == 0).all()
+    q = env.sim.qpos.clone()
+    q[:, 3:7] = qmath.quat_from_euler_xyz(torch.tensor([0.0, 0.8]), torch.zeros(2), torch.zeros(2))
+    env.sim.qpos.copy_(q)
+    env.sim.forward()
+    env.episode_length_buf.zero_()
+    env.compute_derived()
+    env.check_termination()
+    assert env.terminated_buf.tolist() == [False, True]
+
+
+def test_only_done_envs_are_reset(env):
+    env.reset()
+    for _ in range(2):
+        env.step(torch.zeros(N, 29))
+    before = env.sim.qpos.clone()
+    mask = torch.tensor([True, False, False, True])
+    env.reset_idx(mask)
+    assert torch.equal(env.sim.qpos[~mask], before[~mask])
+    torch.testing.assert_close(env.sim.qpos[mask], env.poses.seated_qpos[env.pose_idx[mask]])
+    assert (env.episode_length_buf[mask] == 0).all() and (env.episode_length_buf[~mask] == 2).all()
+
+
+def test_assist_force_is_applied_to_the_pelvis(env):
+    env.reset()
+    env.step(torch.zeros(N, 29))
+    torch.testing.assert_close(env.sim.xfrc_applied[:, env.root_body, 2], torch.full((N,), 200.0))
+    env.set_evaluation_mode()
+    env.step(torch.zeros(N, 29))
+    assert (env.sim.xfrc_applied[:, env.root_body, 2] == 0).all()
+    env.evaluation = False
+    env.curriculum.f_max = 200.0

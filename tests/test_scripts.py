@@ -1,0 +1,100 @@
+"""train.py / play.py end to end on the CPU with a couple of envs, and their error messages."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+import sts_gym.envs  # noqa: F401
+from sts_gym.scripts import play as play_script
+from sts_gym.scripts import train as train_script
+from sts_gym.utils.helpers import get_args, get_load_path
+from sts_gym.utils.task_registry import task_registry
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def _train(logdir: Path, *extra: str) -> Path:
+    args = get_args(["--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--max_iterations", "1",
+                     "--headless", "--logdir", str(logdir), *extra])
+    train_script.train(args)
+    return Path(get_load_path(str(logdir / "g1_sts")))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    logdir = tmp_path_factory.mktemp("logs")
+    _train(logdir, "--run_name", "first")
+    return logdir
+
+
+def test_train_writes_checkpoint_configs_and_events(trained):
+    ckpt = Path(get_load_path(str(trained / "g1_sts")))
+    run = ckpt.parent
+    assert run.name.endswith("_first")
+    for name in ("env_cfg.json", "train_cfg.json", "rsl_rl_cfg.json"):
+        assert (run / name).is_file()
+    assert any(f.name.startswith("events.out.tfevents") for f in run.iterdir())
+    env_cfg = json.loads((run / "env_cfg.json").read_text())
+    assert env_cfg["env"]["num_envs"] == 2
+    state = torch.load(ckpt, weights_only=False)
+    cur = state["infos"]["env_state"]["curriculum"]
+    assert cur["f_max"] == 200.0 and len(cur["window_buffer"]) == 35
+
+
+def test_resume_continues_the_curriculum(trained, tmp_path):
+    ckpt = Path(get_load_path(str(trained / "g1_sts")))
+    state = torch.load(ckpt, weights_only=False)
+    state["infos"]["env_state"]["curriculum"]["f_max"] = 70.0  # as if six gate passes had happened
+    state["infos"]["env_state"]["curriculum"]["beta_max"] = 0.88
+    logdir = tmp_path / "logs"
+    resumed_run = logdir / "g1_sts" / "2000-01-01_00-00-00_progress"
+    resumed_run.mkdir(parents=True)
+    torch.save(state, resumed_run / "model_7.pt")
+    args = get_args(["--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--resume", "--logdir", str(logdir),
+                     "--load_run", resumed_run.name])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    runner, _ = task_registry.make_alg_runner(env, name="g1_sts", args=args)
+    assert float(env.curriculum.f_max) == 70.0 and float(env.curriculum.beta_max) == pytest.approx(0.88)
+    assert env.curriculum.unlocked_lanes().tolist() == [True] * 4 + [False] * 4  # Table 1: 60 < F <= 80
+    assert runner.current_learning_iteration == state["iter"]
+
+
+def test_play_exports_and_records_video(trained, tmp_path):
+    args = play_script.parse_args(["--task=g1_sts", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu",
+                                   "--seconds", "0.1", "--out", str(tmp_path)])
+    result = play_script.play(args)
+    assert (tmp_path / "policy.pt").is_file() and (tmp_path / "policy.onnx").is_file()
+    jit = torch.jit.load(str(tmp_path / "policy.pt"))
+    assert jit(torch.zeros(1, 97)).shape == (1, 29)
+    if os.environ.get("MUJOCO_GL") == "osmesa" and "video" in result:
+        assert Path(result["video"]).stat().st_size > 0
+
+
+def test_unknown_task_lists_the_registered_ones():
+    with pytest.raises(ValueError, match="g1_sts"):
+        task_registry.get_cfgs("no_such_task")
+
+
+def test_missing_checkpoint_names_the_folder(tmp_path):
+    args = play_script.parse_args(["--task=g1_sts", "--load_run", "-1", "--logdir", str(tmp_path), "--device", "cpu"])
+    with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+        play_script.play(args)
+
+
+@pytest.mark.parametrize("flag", [["--num_envs", "0"], ["--max_iterations", "-3"], ["--device", "gpu"]])
+def test_impossible_flag_values_are_rejected(flag, capsys):
+    with pytest.raises(SystemExit):
+        get_args(["--task=g1_sts", *flag])
+    assert "must" in capsys.readouterr().err
+
+
+def test_a_cuda_device_that_does_not_exist_is_a_clear_error():
+    if torch.cuda.is_available():
+        pytest.skip("needs a machine without CUDA")
+    with pytest.raises((ValueError, RuntimeError), match="(?i)cuda"):
+        task_registry.make_env("g1_sts", args=get_args(["--device", "cuda:3", "--num_envs", "1"]))
