@@ -1,0 +1,180 @@
+"""Throughput of the simulation stack, at several numbers of envs, each size in a fresh process.
+
+    python sts_gym/scripts/benchmark.py                       # CUDA: 1024 4096 8192 16384; CPU: 4 16
+    python sts_gym/scripts/benchmark.py --num-envs 4096 8192 --out bench.json
+
+Prints a table and writes JSON. Columns (control steps per second = env-steps/s, 50 Hz, 10 substeps):
+  (a) bare        mujoco_warp stepping of our scene from seated starts, the 10 substeps in one CUDA graph
+  (b) vecenv      our VecEnv.step: PD targets, assist, observations, rewards, COP, curriculum, resets
+  (a)+ppo         bare stepping + trivial obs/reward + rsl-rl PPO (collection + update): the upper bound for (c)
+  (c) train       a full rsl-rl PPO iteration on our env (collection + update)
+Warm-up excluded, synchronised timing, medians of repeats; the card's name and GPU memory are recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def _median_rate(fn, steps: int, repeats: int, num_envs: int, device: str) -> float:
+    rates = []
+    for _ in range(repeats):
+        _sync(device)
+        t = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        _sync(device)
+        rates.append(steps * num_envs / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def _gpu_used_mib(device: str) -> float | None:
+    if not device.startswith("cuda"):
+        return None
+    free, total = torch.cuda.mem_get_info()
+    return (total - free) / 2**20
+
+
+class _BareEnv:
+    """The reference's 'bare sim + trivial obs/reward' VecEnv: hold-pose targets, obs = (q, qdot), reward 0."""
+
+    def __init__(self, env):
+        from tensordict import TensorDict
+
+        self._td = TensorDict
+        self.sim, self.num_envs, self.num_actions = env.sim, env.num_envs, env.num_actions
+        self.device, self.cfg, self.max_episode_length = env.device, {}, env.max_episode_length
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=env.device)
+        self._zeros = torch.zeros(self.num_envs, device=env.device)
+        self._dones = torch.zeros(self.num_envs, dtype=torch.bool, device=env.device)
+        self._hold = env.sim.qpos[:, 7:].clone()
+
+    def get_observations(self):
+        o = torch.cat((self.sim.qpos, self.sim.qvel), dim=1)
+        return self._td({"policy": o, "critic": o}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions):
+        self.sim.ctrl.copy_(self._hold + 0.01 * actions)
+        self.sim.step()
+        return self.get_observations(), self._zeros, self._dones, {"time_outs": self._dones}
+
+
+def _ppo_rate(runner, iterations: int, num_envs: int, steps_per_env: int, device: str) -> float:
+    runner.learn(1)  # warm-up: compiles, allocates, captures
+    times = []
+    for _ in range(iterations):
+        _sync(device)
+        t = time.perf_counter()
+        runner.learn(1)
+        _sync(device)
+        times.append(time.perf_counter() - t)
+    return num_envs * steps_per_env / statistics.median(times)
+
+
+def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations: int) -> dict:
+    import sts_gym.envs  # noqa: F401
+    from sts_gym.utils.helpers import get_args
+    from sts_gym.utils.task_registry import task_registry
+
+    args = get_args(["--num_envs", str(num_envs), "--device", device, "--headless"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    spe = train_cfg.runner.num_steps_per_env
+    mem0 = _gpu_used_mib(device)
+    out: dict = {"num_envs": num_envs, "device": device}
+    if device.startswith("cuda"):
+        out["card"] = torch.cuda.get_device_name(torch.device(device))
+
+    # (a) bare stepping, from the env's seated starts
+    hold = env.sim.qpos[:, env.qpos_idx].clone()
+    env.sim.ctrl.copy_(hold)
+    for _ in range(3):
+        env.sim.step()
+    out["bare_steps_per_s"] = _median_rate(env.sim.step, steps, repeats, num_envs, device)
+
+    # (b) VecEnv.step with random actions in [-1, 1]
+    env.reset()
+    actions = torch.rand(num_envs, env.num_actions, device=env.device) * 2 - 1
+    for _ in range(3):
+        env.step(actions)
+    out["vecenv_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
+    out["gpu_mem_env_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
+
+    # (a)+PPO and (c) with rsl-rl's runner, no logging
+    bare = _BareEnv(env)
+    runner, _ = task_registry.make_alg_runner(bare, args=args, train_cfg=train_cfg, log_root=None)
+    out["bare_ppo_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
+    env.reset()
+    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
+    out["train_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
+    out["gpu_mem_total_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
+    out["vecenv_over_bare"] = out["vecenv_steps_per_s"] / out["bare_steps_per_s"]
+    out["train_over_bare_ppo"] = out["train_steps_per_s"] / out["bare_ppo_steps_per_s"]
+    out["buffers"] = env.sim.buffer_usage()
+    return out
+
+
+def _table(rows: list[dict]) -> str:
+    head = "| num_envs | (a) bare | (b) VecEnv | (b)/(a) | (a)+PPO | (c) train | (c)/((a)+PPO) | GPU MiB |"
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        mem = r.get("gpu_mem_total_mib")
+        lines.append(
+            f"| {r['num_envs']} | {r['bare_steps_per_s']:,.0f} | {r['vecenv_steps_per_s']:,.0f} | "
+            f"{r['vecenv_over_bare']:.2f} | {r['bare_ppo_steps_per_s']:,.0f} | {r['train_steps_per_s']:,.0f} | "
+            f"{r['train_over_bare_ppo']:.2f} | {'-' if mem is None else f'{mem:,.0f}'} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=None)
+    p.add_argument("--device", default=None, help="default: cuda:0 if available, else cpu")
+    p.add_argument("--steps", type=int, default=None, help="timed control steps per repeat")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--ppo-iterations", type=int, default=3)
+    p.add_argument("--out", type=Path, default=Path("benchmark.json"))
+    p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
+    a = p.parse_args()
+    device = a.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+    cuda = device.startswith("cuda")
+    sizes = a.num_envs or ([1024, 4096, 8192, 16384] if cuda else [4, 16])
+    if any(n < 1 for n in sizes):
+        p.error("--num-envs must be positive")
+    steps = a.steps or (100 if cuda else 5)
+    if a.single:
+        print(json.dumps(measure(sizes[0], device, steps, a.repeats, a.ppo_iterations)))
+        return
+    rows = []
+    for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
+        cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps", str(steps),
+               "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            print(res.stdout[-2000:], res.stderr[-4000:], file=sys.stderr)
+            raise SystemExit(f"benchmark at num_envs={n} failed (exit {res.returncode})")
+        rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+        print(f"num_envs={n}: {rows[-1]['train_steps_per_s']:,.0f} env-steps/s training", flush=True)
+    best = max(rows, key=lambda r: r["train_steps_per_s"])
+    report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
+    a.out.write_text(json.dumps(report, indent=2))
+    print(f"\ncard: {report['card']}\n{_table(rows)}\nfastest training at num_envs={best['num_envs']}; wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
