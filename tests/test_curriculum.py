@@ -350,3 +350,30 @@ def test_step_path_does_not_sync():
             cur.log_dict()
             cur.episode_final_mean()
     assert int(cur.num_passes) > 0
+
+
+def test_after_a_pass_only_episodes_started_under_the_new_assist_count():
+    n = 70
+    cur = _cur(num_envs=n, final_steps=5)
+    for _ in range(5):
+        cur.record_head_height(torch.full((n,), UP))
+    first, second = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+    first[:35], second[35:] = True, True
+    assert bool(cur.update(first)) and int(cur.num_passes) == 1
+    cur.reset_envs(first)
+    # The other 35 episodes began before the pass (under 200 N): they must not pass the gate for 180 N.
+    assert not bool(cur.update(second)) and int(cur.window_count) == 0
+    cur.reset_envs(second)
+    for _ in range(5):
+        cur.record_head_height(torch.full((n,), UP))
+    assert bool(cur.update(first)) and int(cur.num_passes) == 2
+    assert float(cur.f_max) == pytest.approx(160.0)
+
+
+def test_fresh_episode_rule_can_be_switched_off():
+    n = 70
+    cur = _cur(num_envs=n, final_steps=5, fresh_episodes_only=False)
+    for _ in range(5):
+        cur.record_head_height(torch.full((n,), UP))
+    first = torch.arange(n) < 35
+    assert bool(cur.update(first)) and bool(cur.update(~first)) and int(cur.num_passes) == 2

@@ -43,6 +43,7 @@ _DEFAULTS: dict[str, Any] = dict(
     lane_table=DEFAULT_LANE_TABLE,
     num_lanes=8,
     schedule=True,
+    fresh_episodes_only=True,
 )
 
 
@@ -93,6 +94,11 @@ class AssistCurriculum:
         self.final_steps = int(p["final_steps"])
         self.num_lanes = int(p["num_lanes"])
         self.schedule = bool(p["schedule"])
+        # Only episodes that began after the last pass count towards the next one. With thousands of envs, dozens
+        # of episodes end every step, and episodes started under the old (stronger) assist would otherwise pass
+        # the gate again within a few steps: on an H100 at 16384 envs the assist fell 200 -> 60 N in a handful
+        # of iterations and the policy collapsed back onto the seat.
+        self.fresh_episodes_only = bool(p["fresh_episodes_only"])
         if self.window < 1 or self.final_steps < 1:
             raise ValueError("window and final_steps must be >= 1")
         # Integer threshold avoids float round-off at exactly pass_fraction (21/35 == 0.6).
@@ -125,6 +131,7 @@ class AssistCurriculum:
         self.head_count = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
         self._head_ptr = torch.zeros((), dtype=torch.long, device=dev)  # shared write column
         self._cols = torch.arange(self.final_steps, device=dev)
+        self.episode_start_pass = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
 
     # ---- scalar state (assignable: cur.f_max = 0.0 writes in place) ----
     @property
@@ -168,6 +175,7 @@ class AssistCurriculum:
         m = mask.bool()
         self.head_count.masked_fill_(m, 0)
         self.head_buf.masked_fill_(m[:, None], 0.0)
+        self.episode_start_pass.copy_(torch.where(m, self.num_passes, self.episode_start_pass))
 
     # ---- gate ----
     def update(self, done: Tensor) -> Tensor:
@@ -176,6 +184,8 @@ class AssistCurriculum:
         Returns the 0-dim bool "passed this step". Head buffers are not cleared here.
         """
         d = done.bool().view(-1)
+        if self.fresh_episodes_only:
+            d = d & (self.episode_start_pass == self.num_passes)
         success = self.episode_final_mean() > self.gate_height
         n_done = d.sum()
         rank = torch.cumsum(d.long(), dim=0) - 1  # order among this step's done envs
@@ -255,6 +265,7 @@ class AssistCurriculum:
         self.window_ptr.fill_(int(d.get("window_ptr", int(d["window_count"]) % self.window)))
         self.window_count.fill_(int(d["window_count"]))
         self.num_passes.fill_(int(d["num_passes"]))
+        self.episode_start_pass.fill_(int(d["num_passes"]))  # running episodes count as started now
         self.pass_rate.fill_(float(d.get("pass_rate", 0.0)))
 
     def log_dict(self) -> dict[str, Tensor]:

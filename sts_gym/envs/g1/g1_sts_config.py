@@ -90,6 +90,9 @@ class G1StsCfg(HumanoidCfg):
             (-1.0e9, [1, 2, 3, 4, 5, 6, 7]),
         ]
         schedule = True  # False: the schedule_off ablation (all lanes from the start, assist decay kept)
+        # Only episodes begun after the last pass count for the next (see AssistCurriculum): without it, thousands
+        # of envs pass the gate again and again within seconds on episodes started under the stronger assist.
+        fresh_episodes_only = True
 
     class rewards(HumanoidCfg.rewards):
         normalize = True  # running return-based reward scaling (the paper trains with reward normalisation)
