@@ -80,6 +80,7 @@ class Humanoid(BaseTask):
         self.com_prev = torch.zeros(n, 3, device=dev)
         self.head_prev = torch.zeros(n, device=dev)
         self.obs_noise_scale = self._noise_scale_vec()
+        self.step_observers: list = []  # callables(env) run every step after the rewards, before resets
 
     # ------------------------------------------------------------------------------------------ state views
     @property
@@ -131,6 +132,8 @@ class Humanoid(BaseTask):
         self.compute_derived()
         self.check_termination()
         self.compute_reward()
+        for observe in self.step_observers:  # e.g. the evaluator, which must see finished episodes pre-reset
+            observe(self)
         self.update_curriculum()
         self.reset_idx(self.reset_buf)
         self.compute_observations()

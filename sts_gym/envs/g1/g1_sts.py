@@ -214,7 +214,8 @@ class G1Sts(Humanoid):
     def update_curriculum(self) -> None:
         cur = self.curriculum
         cur.record_head_height(self.head_height)
-        cur.update(self.reset_buf)
+        if not self.evaluation:  # the protocol runs at the checkpoint's beta_max throughout
+            cur.update(self.reset_buf)
         self.beta_max.copy_(cur.beta_max.expand(self.num_envs))
 
     def privileged_observations(self) -> torch.Tensor:

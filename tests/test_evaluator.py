@@ -1,0 +1,268 @@
+"""The evaluator on CPU: CLI end to end on a 2-iteration policy, repeatability, streaming vs metrics.py, the MuJoCo C
+backend against MuJoCo Warp, figures, and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from sts_gym.utils.render import select_gl_backend
+
+select_gl_backend()  # before mujoco is imported (figures render offscreen)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+import sts_gym.envs  # noqa: E402,F401
+from sts_gym import STS_GYM_ROOT  # noqa: E402
+from sts_gym.eval import metrics  # noqa: E402
+from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate  # noqa: E402
+from sts_gym.eval.mujoco_c import MujocoCSim  # noqa: E402
+from sts_gym.envs.base.sim import BatchedSim  # noqa: E402
+from sts_gym.scripts.evaluate import main as evaluate_main  # noqa: E402
+from sts_gym.scripts.train import train  # noqa: E402
+from sts_gym.sts.cop import capture_point, point_in_support_polygon  # noqa: E402
+from sts_gym.utils.helpers import get_args  # noqa: E402
+from sts_gym.utils.task_registry import task_registry  # noqa: E402
+
+STEPS = 30
+SMALL = ["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", str(STEPS), "--seed", "5"]
+
+
+@pytest.fixture(scope="module")
+def logdir(tmp_path_factory):
+    """A run of g1_sts trained for 2 PPO iterations on CPU with 4 envs (train.py's code path)."""
+    root = tmp_path_factory.mktemp("logs")
+    train(get_args(["--task", "g1_sts", "--num_envs", "4", "--max_iterations", "2", "--seed", "3", "--device", "cpu",
+                    "--headless", "--logdir", str(root)]))
+    return root
+
+
+@pytest.fixture(scope="module")
+def cli_runs(logdir, tmp_path_factory):
+    """The same small evaluation through the CLI, twice."""
+    outs = [tmp_path_factory.mktemp(f"eval{i}") for i in range(2)]
+    return [evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(o)]) for o in outs]
+
+
+def test_cli_writes_table3_json(cli_runs):
+    data = cli_runs[0]
+    assert data["schema"] == SCHEMA
+    proto = data["protocol"]
+    assert proto["lanes"] == 2 and proto["resets_per_lane"] == 1 and proto["num_trials"] == 2
+    assert proto["steps"] == STEPS and proto["assist_force_N"] == 0.0 and proto["observation_noise"] is False
+    assert proto["head_gate"] == pytest.approx(1.2706) and proto["final_window_steps"] == STEPS
+    assert proto["energy_window_steps"] == 200 and proto["deterministic_policy"] is True
+    assert proto["curriculum_state_in_checkpoint"] is True and 0.0 < proto["beta_max"] <= 1.0
+    assert data["backend"] == "warp" and data["device"] == "cpu" and data["steps_run"] <= STEPS
+    assert set(data["summary"]["lanes"]) == {"0", "1"}
+    for row in (*data["summary"]["lanes"].values(), data["summary"]["overall"]):
+        assert set(metrics.METRIC_KEYS) <= set(row)
+    assert data["summary"]["lanes"]["0"]["n_trials"] == 1
+    trials = data["trials"]
+    assert trials["lane"] == [0, 1]
+    for key in ("pose_index", "seat_height", "terminated", "success", "steps", *metrics.METRIC_KEYS[2:]):
+        assert len(trials[key]) == 2, key
+    assert all(1 <= n <= STEPS for n in trials["steps"])
+    assert data["trials"]["success"] == [False, False]  # 1 s of an untrained policy cannot stand
+    assert data["wall_time_s"]["rollout"] > 0 and data["notes"]
+    md = data["table_markdown"]
+    assert md.splitlines()[0].startswith("| Run | Success (%) | Fall (%) | Act. jit. |")
+    assert "| Full |" in md and "lane 1 (seat" in md
+    with open(data["files"]["json"]) as f:
+        json.load(f)  # strict JSON (NaN written as null)
+    assert open(data["files"]["markdown"]).read().strip() == md
+
+
+def test_same_checkpoint_seed_device_give_the_same_table(cli_runs):
+    a, b = cli_runs
+    assert a["table_markdown"] == b["table_markdown"]
+    assert a["summary"] == b["summary"] and a["trials"] == b["trials"]
+
+
+TRACE_STEPS = 60  # long enough for an untrained policy to fall: the per-trial masks are exercised
+
+
+@pytest.fixture(scope="module")
+def traced(cli_runs):
+    ckpt = cli_runs[0]["checkpoint"]
+    return evaluate(ckpt, lanes=2, resets=1, protocol=Protocol(steps=TRACE_STEPS), device="cpu", seed=5, trace="all")
+
+
+def test_streaming_sums_match_metrics_on_the_full_trajectory(traced):
+    """The on-device running sums equal metrics.py's functions applied to the recorded (T, N, ...) trajectories."""
+    r, tr = traced, traced.trace
+    alive = tr["alive"]
+    assert alive.shape == (r.meta["steps_run"], 2)
+    torch.testing.assert_close(alive.sum(dim=0), r.steps)
+    dt, p = 0.02, Protocol(steps=TRACE_STEPS)
+    expected = {
+        "action_jitter": metrics.action_jitter(tr["actions"], alive),
+        "S_q": metrics.joint_safety(tr["dof_pos"], *_limits(r), alive),
+        "S_tau": metrics.torque_safety(tr["torques_cmd"], r.env_info["torque_limits"], alive),
+        "energy_J": metrics.energy(tr["applied_torques"], tr["dof_vel"], dt, 200, alive),
+        "t_stand_s": metrics.t_stand(tr["head_height"], p.head_gate, dt, alive),
+    }
+    cp = torch.stack([capture_point(tr["com"][t], tr["com_vel"][t]) for t in range(len(alive))])
+    inside = torch.stack([
+        point_in_support_polygon(cp[t], tr["touch_pos"][t, :, :8, :2], tr["foot_corner_contact"][t])
+        for t in range(len(alive))
+    ])
+    expected["capture_inside"] = metrics.capture_point_inside_fraction(inside, alive)
+    for k, v in expected.items():
+        torch.testing.assert_close(r.per_trial[k], v.float(), equal_nan=True, msg=k)
+    # DoF jitter: q_{-1} is the seated start (the pose library row of each trial).
+    seated = _seated_dof(r)
+    torch.testing.assert_close(r.per_trial["dof_jitter"], metrics.dof_jitter(tr["dof_pos"], alive, seated))
+    success = metrics.balanced_success(
+        tr["head_height"], tr["com_vel"][..., :2], tr["trunk_tilt"], r.terminated, p.head_gate, 50
+    )
+    assert torch.equal(success, r.success)
+
+
+def _limits(r):
+    mjm = r.env_info["mj_model"]
+    names = r.env_info["joint_names"]
+    rng = np.array([mjm.joint(n).range for n in names])
+    return torch.tensor(rng[:, 0], dtype=torch.float32), torch.tensor(rng[:, 1], dtype=torch.float32)
+
+
+def _seated_dof(r):
+    return r.env_info["seated_qpos"][:, r.env_info["qpos_idx"]]
+
+
+def test_figures_of_a_rollout(traced, tmp_path):
+    from sts_gym.eval import figures
+
+    try:
+        paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
+    except RuntimeError as e:  # mujoco was imported by an earlier test file without an offscreen GL backend
+        pytest.skip(f"no offscreen rendering in this process: {e}")
+    for name in ("pitch_joints", "cop_locus", "stop_motion", "video"):
+        assert (tmp_path / paths[name].rsplit("/", 1)[-1]).stat().st_size > 1000, name
+    assert paths["trial"]["lane"] in (0, 1)
+
+
+# ------------------------------------------------------------------------------------------ MuJoCo C backend
+def _make_env(backend: str, seed: int = 11):
+    env_cfg, _ = task_registry.get_cfgs("g1_sts")
+    env_cfg.sim.backend = backend
+    env, _ = task_registry.make_env(
+        "g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu", "--seed", str(seed)]), env_cfg=env_cfg
+    )
+    lanes = torch.tensor([0, 7])
+    env.set_evaluation_mode(lanes=lanes, poses=assign_poses(env.poses, lanes, seed=seed))
+    env.reset()
+    return env
+
+
+def test_mujoco_c_and_warp_give_the_same_trajectory():
+    """10 control steps from the same seated starts (lowest and highest chair), the same actions.
+
+    Warp runs in float32, MuJoCo C in float64, and mujoco_warp's Newton solver stops on its own tolerance, so the
+    two drift apart slowly. Measured on CPU: about 1e-6 rad after 10 steps (100 substeps from contact-rich seated
+    starts); atol=1e-4 leaves room for other platforms and Warp versions while catching any real mismatch
+    (a wrong seat height, gain or substep count moves the joints by 1e-2 or more within 10 steps).
+    """
+    envs = [_make_env("warp"), _make_env("mujoco")]
+    assert isinstance(envs[0].sim, BatchedSim) and isinstance(envs[1].sim, MujocoCSim)
+    torch.testing.assert_close(envs[0].sim.qpos, envs[1].sim.qpos, atol=0, rtol=0)
+    gen = torch.Generator().manual_seed(0)
+    worst = 0.0
+    for _ in range(10):
+        a = 0.5 * torch.randn(2, 29, generator=gen)
+        for env in envs:
+            env.step(a)
+        d = (envs[0].sim.qpos - envs[1].sim.qpos).abs().max().item()
+        worst = max(worst, d)
+        assert not envs[0].reset_buf.any() and not envs[1].reset_buf.any()
+    assert worst < 1e-4, f"warp vs mujoco qpos differ by {worst:.2e}"
+    torch.testing.assert_close(envs[0].head_height, envs[1].head_height, atol=1e-4, rtol=0)
+    torch.testing.assert_close(envs[0].touch_force, envs[1].touch_force, atol=5.0, rtol=0.05)
+
+
+def test_mujoco_c_sim_has_the_batched_sim_interface():
+    import mujoco
+
+    from sts_gym.envs.base.sim import geom_id
+    from sts_gym.sts.pose_library import default_model_path
+
+    mjm = mujoco.MjModel.from_xml_path(str(default_model_path()))
+    a, b = BatchedSim(mjm, 3, "cpu"), MujocoCSim(mjm, 3, "cpu", num_threads=2)
+    names = ("qpos qvel ctrl qacc qacc_warmstart qfrc_applied xfrc_applied xpos xquat xipos site_xpos site_xmat "
+             "geom_xpos subtree_com cvel sensordata actuator_force time nacon nefc overflow contact_geom "
+             "contact_worldid contact_dist").split()
+    for n in names:
+        assert getattr(a, n).shape == getattr(b, n).shape and getattr(a, n).dtype == getattr(b, n).dtype, n
+    assert a.model_fields["geom_pos"].shape == b.model_fields["geom_pos"].shape
+    # masked reset + a moved seat, then kinematics: only world 1 changes, the seat moves where asked
+    seat = geom_id(mjm, "seat")
+    before = b.qpos.clone()
+    q = b.qpos.clone()
+    q[:, 2] += 0.1
+    mask = torch.tensor([False, True, False])
+    b.reset_worlds(mask, q)
+    pos = b.model_fields["geom_pos"][:, seat].clone()
+    pos[:, 2] = torch.tensor([-0.5, 0.1, 0.2])
+    b.set_static_geom_pos(seat, pos)
+    b.kinematics()
+    assert torch.equal(b.qpos[[0, 2]], before[[0, 2]]) and b.qpos[1, 2] == pytest.approx(float(before[1, 2]) + 0.1)
+    torch.testing.assert_close(b.geom_xpos[:, seat], pos)
+    b.ctrl.copy_(b.qpos[:, 7:])
+    b.step()
+    assert b.buffer_usage()["max_contacts_total"] >= 0
+    b.check_overflow()
+    b.close()
+
+
+# ------------------------------------------------------------------------------------------ bad input
+def test_missing_checkpoint_names_the_folder_searched(tmp_path):
+    with pytest.raises(SystemExit, match=str(tmp_path / "g1_sts")):
+        evaluate_main([*SMALL, "--logdir", str(tmp_path), "--load_run", "-1"])
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--lanes", "0"], "--lanes must be >= 1"),
+        (["--resets", "-2"], "--resets must be >= 1"),
+        (["--steps", "0"], "--steps must be >= 1"),
+        (["--lanes", "3", "--seat-heights", "0.31", "0.42"], "conflicts with 2 --seat-heights"),
+        (["--num_envs", "8"], "the batch is --lanes x --resets"),
+    ],
+)
+def test_bad_protocol_flags_are_rejected(flags, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        evaluate_main(["--device", "cpu", *flags])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_more_lanes_than_the_library_has(logdir):
+    env_cfg, _ = task_registry.get_cfgs("g1_sts")
+    n = len(json.loads(str(np.load(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))["meta"]))["lane_heights"])
+    with pytest.raises(ValueError, match=rf"lanes must be in 1\.\.{n}"):
+        evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
+                       "--load_run", "-1"])
+
+
+def test_ablate_tables_given_runs(cli_runs, tmp_path):
+    from sts_gym.scripts.ablate import main as ablate_main
+
+    ckpt = cli_runs[0]["checkpoint"]
+    run = str(Path(ckpt).parent)
+    data = ablate_main(["--device", "cpu", "--variants", "full", "cop_off", "--runs", f"full={run}",
+                        f"cop_off={ckpt}", "--lanes", "1", "--resets", "1", "--steps", "10", "--out", str(tmp_path)])
+    assert list(data["variants"]) == ["full", "cop_off"]
+    assert data["variants"]["cop_off"]["checkpoint"] == ckpt and data["variants"]["full"]["checkpoint"] == ckpt
+    lines = (tmp_path / "ablation.md").read_text().splitlines()
+    assert lines[2].startswith("| Full |") and lines[3].startswith("| COP-off (no measured-COP shaping) |")
+    with pytest.raises(SystemExit):
+        ablate_main(["--variants", "full", "omega_off", "--runs", f"full={run}"])  # omega_off: no run, no --train
+
+
+def test_bad_backend_is_rejected(capsys):
+    with pytest.raises(SystemExit):
+        evaluate_main(["--backend", "bullet"])
+    assert "invalid choice" in capsys.readouterr().err
