@@ -63,12 +63,15 @@ def test_reset_starts_from_library_poses(env):
 
 def test_step_runs_and_stays_finite(env):
     env.reset()
+    env.cfg.env.log_interval = 1  # publish the logs every step
     for _ in range(3):
         obs, rew, done, extras = env.step(torch.zeros(N, 29))
     assert torch.isfinite(rew).all() and torch.isfinite(obs["policy"]).all()
     assert extras["time_outs"].dtype == torch.bool
     assert "Curriculum/f_max" in extras["log"]
     assert float(extras["log"]["Curriculum/f_max"]) == 200.0
+    assert {f"Episode/rew_{k}" for k in env.reward_names} <= set(extras["log"])
+    env.cfg.env.log_interval = 24
 
 
 def test_seated_state_rewards(env):

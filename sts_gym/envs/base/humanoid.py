@@ -99,8 +99,12 @@ class Humanoid(BaseTask):
     def applied_torques(self) -> torch.Tensor:
         return self.sim.actuator_force
 
-    def compute_derived(self) -> None:
-        """Quantities every later stage reads, computed once per step."""
+    def compute_derived(self, contacts: bool = True) -> None:
+        """Quantities every later stage reads, computed once per step.
+
+        `contacts=False` after a reset: only what kinematics refreshed (positions, orientations); contact and
+        sensor quantities of the reset envs are stale until their first physics step.
+        """
         self.com = self.sim.subtree_com[:, self.root_body]
         self.com_vel = (self.com - self.com_prev) / self.dt
         self.head_height = self.sim.site_xpos[:, self.head_site, 2]
@@ -172,7 +176,7 @@ class Humanoid(BaseTask):
             buf.masked_fill_(m1, 0.0)
         self.episode_length_buf.masked_fill_(mask, 0)
         self.just_reset = mask
-        self.compute_derived()
+        self.compute_derived(contacts=False)
         self.com_vel = torch.where(m1, 0.0, self.com_vel)  # an env just reset starts at rest
         self.com_prev = torch.where(m1, self.com, self.com_prev)
         self.head_prev = torch.where(mask, self.head_height, self.head_prev)
@@ -247,24 +251,26 @@ class Humanoid(BaseTask):
         if self.cfg.rewards.scale_by_dt:
             scales = {k: v * self.dt for k, v in scales.items()}
         self.reward_scales = scales
+        self.reward_names = list(scales)
         self.reward_functions = {k: getattr(self, f"_reward_{k}") for k in scales}
-        self.episode_sums = {k: torch.zeros(self.num_envs, device=self.device) for k in scales}
-        self._finished = {k: torch.zeros((), device=self.device) for k in scales}
+        self._scale_vec = torch.tensor([scales[k] for k in self.reward_names], device=self.device)
+        # (N, K) per-term episode sums, one column per term, summed in one op per step.
+        self.episode_sums = torch.zeros(self.num_envs, len(scales), device=self.device)
+        self._finished = torch.zeros(len(scales), device=self.device)
         self._finished_count = torch.zeros((), device=self.device)
 
-    def reward_mask(self, name: str) -> torch.Tensor | None:
-        """Hook: a per-env 0/1 weight that gates a term (e.g. a rise stage); None = always on."""
+    def reward_weights(self) -> torch.Tensor | None:
+        """Hook: (N, K) per-env 0/1 gates of the terms in `reward_names` order (e.g. rise stages); None = all on."""
         return None
 
     def compute_reward(self) -> None:
-        self.rew_buf = torch.zeros(self.num_envs, device=self.device)
-        for name, fn in self.reward_functions.items():
-            rew = fn() * self.reward_scales[name]
-            mask = self.reward_mask(name)
-            if mask is not None:
-                rew = rew * mask
-            self.rew_buf += rew
-            self.episode_sums[name] += rew
+        terms = torch.stack([fn() for fn in self.reward_functions.values()], dim=1) * self._scale_vec
+        gates = self.reward_weights()
+        if gates is not None:
+            terms = terms * gates
+        self.reward_terms = terms
+        self.rew_buf = terms.sum(dim=1)
+        self.episode_sums += terms
         if self.cfg.rewards.clip_total_below_zero:
             self.rew_buf.clamp_(min=0.0)
         self.rew_buf = self.transform_reward(self.rew_buf)
@@ -281,21 +287,23 @@ class Humanoid(BaseTask):
         """
         w = mask.float()
         self._finished_count += w.sum()
-        for name, sums in self.episode_sums.items():
-            self._finished[name] += (sums * w).sum()
-            sums.masked_fill_(mask, 0.0)
+        self._finished += w @ self.episode_sums
+        self.episode_sums.masked_fill_(mask.unsqueeze(1), 0.0)
         interval = getattr(self.cfg.env, "log_interval", 24)
-        self.extras["log"] = self.step_log()
-        if self.common_step_counter % interval == 0:
-            denom = self._finished_count.clamp(min=1.0)
-            for name in self.episode_sums:
-                self.extras["log"][f"Episode/rew_{name}"] = self._finished[name] / denom / self.cfg.env.episode_length_s
-                self._finished[name].zero_()
-            self.extras["log"]["Episode/num_finished"] = self._finished_count.clone()
-            self._finished_count.zero_()
+        if self.common_step_counter % interval != 0:
+            self.extras["log"] = {}
+            return
+        log = self.step_log()
+        per_term = self._finished / self._finished_count.clamp(min=1.0) / self.cfg.env.episode_length_s
+        for i, name in enumerate(self.reward_names):
+            log[f"Episode/rew_{name}"] = per_term[i]
+        log["Episode/num_finished"] = self._finished_count.clone()
+        self._finished.zero_()
+        self._finished_count.zero_()
+        self.extras["log"] = log
 
     def step_log(self) -> dict[str, torch.Tensor]:
-        """Hook: device scalars logged every step (rsl-rl averages them over the iteration)."""
+        """Hook: device scalars published once per `cfg.env.log_interval` steps (a snapshot of that step)."""
         return {}
 
     # ------------------------------------------------------------------------------------------ generic terms

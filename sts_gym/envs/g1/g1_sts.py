@@ -88,7 +88,9 @@ class G1Sts(Humanoid):
         bad = {k: v for k, v in stages.items() if v not in STAGES}
         if bad:
             raise ValueError(f"cfg.rewards.stages: unknown stages {bad}; use one of {STAGES}")
-        self.reward_stage = {name: stages.get(name, "common") for name in self.reward_scales}
+        self.reward_stage = {name: stages.get(name, "common") for name in self.reward_names}
+        self._reward_stage_idx = torch.tensor([STAGES.index(self.reward_stage[k]) for k in self.reward_names],
+                                              device=dev)
 
         self.lane = torch.zeros(n, dtype=torch.long, device=dev)
         self.pose_idx = torch.zeros(n, dtype=torch.long, device=dev)
@@ -172,8 +174,8 @@ class G1Sts(Humanoid):
         if self.cfg.assist.enabled:
             self.sim.xfrc_applied[:, self.root_body, 2] = self.curriculum.f_max
 
-    def compute_derived(self) -> None:
-        super().compute_derived()
+    def compute_derived(self, contacts: bool = True) -> None:
+        super().compute_derived(contacts)
         r = self.cfg.rise
         if r.use_rise_fraction:
             self.rho = (self.head_height - self.h0) / torch.clamp(r.h_stand - self.h0, min=r.eps)
@@ -181,14 +183,14 @@ class G1Sts(Humanoid):
         else:
             self.rho = (self.head_height - self.h0_lane0) / max(r.h_stand - self.h0_lane0, r.eps)
             low, standing = self.head_height < self.abs_low, self.head_height >= self.abs_standing
-        self.stage_mask = {
-            "common": None,
-            "rising": (~standing).float(),
-            "rise_low": low.float(),
-            "standing": standing.float(),
-        }
+        ones = torch.ones_like(low)
+        self.stage_gates = torch.stack((ones, ~standing, low, standing), dim=1).float()  # STAGES order
         self.rise_low = low
+        if contacts:
+            self.compute_contact_state()
 
+    def compute_contact_state(self) -> None:
+        """Touch sensors, feet, COP and support hull (sensor data exist only after a physics step)."""
         sites = self.sim.site_xpos
         self.touch_force = self.sim.sensordata[:, self.touch_idx]
         self.touch_pos = sites[:, self.touch_sites]
@@ -203,8 +205,13 @@ class G1Sts(Humanoid):
         foot_quat = self.sim.xquat[:, self.foot_bodies]
         self.foot_tilt = qmath.tilt_angle(foot_quat).sum(dim=1)
 
-    def reward_mask(self, name: str) -> torch.Tensor | None:
-        return self.stage_mask[self.reward_stage[name]]
+    @property
+    def stage_mask(self) -> dict[str, torch.Tensor]:
+        """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing")."""
+        return dict(zip(STAGES, self.stage_gates.unbind(dim=1)))
+
+    def reward_weights(self) -> torch.Tensor:
+        return self.stage_gates[:, self._reward_stage_idx]
 
     def transform_reward(self, rew: torch.Tensor) -> torch.Tensor:
         if self.reward_scaler is None:
