@@ -10,6 +10,8 @@
     <headlight ambient="0.35 0.35 0.35" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
   </visual>
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.65 0.8" rgb2="0.95 0.95 0.97" width="256"
+             height="256"/>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.84" rgb2="0.72 0.72 0.75" width="512"
              height="512"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.05"/>
@@ -20,6 +22,6 @@
     <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="1" conaffinity="2"/>
     <geom name="seat" type="box" size="0.16 0.25 0.2"
           pos="-0.26 0 0.0944" material="wood" contype="1" conaffinity="2"/>
-    <camera name="side" pos="0.1 -2.6 0.8" xyaxes="1 0 0 0 0.25 1" mode="fixed"/>
+    <camera name="side" pos="0.0 -2.9 0.85" xyaxes="1 0 0 0 0.08 1" fovy="40" mode="fixed"/>
   </worldbody>
 </mujoco>
