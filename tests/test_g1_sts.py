@@ -262,3 +262,15 @@ def test_assist_force_is_applied_to_the_pelvis(env):
     assert (env.sim.xfrc_applied[:, env.root_body, 2] == 0).all()
     env.evaluation = False
     env.curriculum.f_max = 200.0
+
+
+def test_fused_and_torch_support_hull_agree(env):
+    env.reset()
+    set_state(env, standing_qpos(env))
+    fused = env.hull_centroid.clone()
+    env.cfg.sim.fused_support_hull = False
+    try:
+        env.compute_derived()
+        torch.testing.assert_close(env.hull_centroid, fused, atol=1e-5, rtol=0)
+    finally:
+        env.cfg.sim.fused_support_hull = True

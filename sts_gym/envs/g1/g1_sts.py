@@ -11,6 +11,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.base.sim import geom_id, sensor_slice, site_id
 from sts_gym.sts.cop import centre_of_pressure, support_hull_centroid
+from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum
 from sts_gym.sts.pose_library import PoseLibrary
 from sts_gym.utils import math as qmath
@@ -200,7 +201,8 @@ class G1Sts(Humanoid):
         self.cop = centre_of_pressure(self.touch_force, self.touch_pos, self.feet_mid)[:, :2]
         corners_xy = self.touch_pos[:, :8, :2]
         self.foot_corner_contact = self.touch_force[:, :8] > FOOT_CONTACT_FORCE
-        self.hull_centroid = support_hull_centroid(corners_xy, self.foot_corner_contact, self.feet_mid[:, :2])
+        hull = support_hull_centroid_warp if self.cfg.sim.fused_support_hull else support_hull_centroid
+        self.hull_centroid = hull(corners_xy, self.foot_corner_contact, self.feet_mid[:, :2])
         self.seat_point = self.touch_pos[:, 8, :2]
         foot_quat = self.sim.xquat[:, self.foot_bodies]
         self.foot_tilt = qmath.tilt_angle(foot_quat).sum(dim=1)

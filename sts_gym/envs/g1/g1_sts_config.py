@@ -174,6 +174,9 @@ class G1StsCfg(HumanoidCfg):
     class sim(HumanoidCfg.sim):
         nconmax = 48
         njmax = 192
+        # The support-hull centroid as one Warp kernel launch instead of ~190 small torch ops per step
+        # (sts_gym/sts/cop_warp.py; identical results, tests/test_cop_warp.py). False: the torch reference.
+        fused_support_hull = True
 
     ablations = ("rise_frac_off", "cop_off", "schedule_off", "omega_off")
 
