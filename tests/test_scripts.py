@@ -98,3 +98,16 @@ def test_a_cuda_device_that_does_not_exist_is_a_clear_error():
         pytest.skip("needs a machine without CUDA")
     with pytest.raises((ValueError, RuntimeError), match="(?i)cuda"):
         task_registry.make_env("g1_sts", args=get_args(["--device", "cuda:3", "--num_envs", "1"]))
+
+
+def test_play_without_flags_uses_the_shipped_policy():
+    from sts_gym.utils.policy_io import resolve_checkpoint, shipped_checkpoint
+
+    shipped = shipped_checkpoint("g1_sts")
+    if not shipped.is_file():
+        pytest.skip("no shipped policy")
+    args = play_script.parse_args(["--task=g1_sts"])
+    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    assert resolve_checkpoint(args, train_cfg) == shipped
+    state = torch.load(shipped, map_location="cpu", weights_only=False)
+    assert "curriculum" in state["infos"]["env_state"]
