@@ -1,8 +1,8 @@
-import contextlib
 import math
 
 import pytest
 import torch
+from sync_guard import forbid_host_sync
 
 from sts_gym.sts.cop import (
     capture_point,
@@ -265,33 +265,6 @@ def test_precomputed_hull_is_reused():
     # the hull centroid of a non-degenerate hull lies inside it
     valid = hull[0] > 1e-8
     assert bool(point_in_support_polygon(cen, pts, c, tol=1e-6, hull=hull)[valid].all())
-
-
-@contextlib.contextmanager
-def forbid_host_sync():
-    """Make the usual host-sync entry points raise (a CPU stand-in for CUDA's sync debug mode)."""
-    methods = ["__bool__", "item", "tolist", "nonzero", "cpu", "numpy", "__int__", "__float__", "__index__"]
-    funcs = ["nonzero", "argwhere", "unique", "masked_select"]
-    saved_m = {n: getattr(torch.Tensor, n) for n in methods}
-    saved_f = {n: getattr(torch, n) for n in funcs}
-
-    def boom(name):
-        def f(*args, **kwargs):
-            raise RuntimeError(f"host sync via {name}")
-
-        return f
-
-    try:
-        for n in methods:
-            setattr(torch.Tensor, n, boom(n))
-        for n in funcs:
-            setattr(torch, n, boom(n))
-        yield
-    finally:
-        for n, v in saved_m.items():
-            setattr(torch.Tensor, n, v)
-        for n, v in saved_f.items():
-            setattr(torch, n, v)
 
 
 def test_step_functions_do_not_sync():

@@ -9,7 +9,8 @@ import warp as wp
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
 
-from test_cop import HEXAGON, LEFT, RIGHT, SQUARE, _batch, _shoelace, forbid_host_sync  # noqa: E402
+from sync_guard import forbid_host_sync  # noqa: E402
+from test_cop import HEXAGON, LEFT, RIGHT, SQUARE, _batch, _shoelace  # noqa: E402
 
 from sts_gym.sts import cop_warp  # noqa: E402
 from sts_gym.sts.cop import support_hull_centroid  # noqa: E402

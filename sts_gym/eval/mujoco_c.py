@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 import torch
 
-from sts_gym.envs.base.sim import ContactBufferOverflow, SimOptions
+from sts_gym.envs.base.sim import ContactBufferOverflow, SimOptions, WorldFieldsMixin
 
 # Fields the env may write; synchronised into MjData (only the rows that changed) before every call.
 _STATE_FIELDS = ("qpos", "qvel", "ctrl", "qacc", "qacc_warmstart", "qfrc_applied", "xfrc_applied", "time")
@@ -38,7 +38,7 @@ _POOL_OVERFLOW_BIT = 1 << 8  # our own bit: the contact pool mirror ran full (Mu
 _WARNINGS = (mujoco.mjtWarning.mjWARN_CONTACTFULL, mujoco.mjtWarning.mjWARN_CNSTRFULL)
 
 
-class MujocoCSim:
+class MujocoCSim(WorldFieldsMixin):
     """`nworld` MuJoCo C worlds with BatchedSim's attributes and methods (see the module docstring)."""
 
     def __init__(self, mjm: mujoco.MjModel, nworld: int, device: str, options: SimOptions | None = None,
@@ -251,23 +251,6 @@ class MujocoCSim:
         self.qfrc_applied.masked_fill_(m, 0.0)
         self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
         self.time.masked_fill_(mask, 0.0)
-
-    def set_static_geom_pos(self, geom_id: int, pos: torch.Tensor) -> None:
-        """Move a geom of the world body per world (pos: (nworld, 3))."""
-        if "geom_pos" not in self.model_fields:
-            raise RuntimeError("geom_pos is not a batched model field: add it to SimOptions.batched_model_fields")
-        if self.mjm.geom_bodyid[geom_id] != 0:
-            raise ValueError(f"geom {geom_id} is not attached to the world body")
-        self.model_fields["geom_pos"][:, geom_id] = pos
-        self.geom_xpos[:, geom_id] = pos
-
-    def count_contacts(self, pair_mask: torch.Tensor) -> torch.Tensor:
-        """Per-world number of live contacts whose geom pair is True in `pair_mask` (ngeom, ngeom)."""
-        g = self.contact_geom.long()
-        live = (self._contact_index < self.nacon[0]) & pair_mask[g[:, 0], g[:, 1]]
-        counts = torch.zeros(self.nworld, device=self.torch_device)
-        world = self.contact_worldid.long().clamp(0, self.nworld - 1)
-        return counts.index_add_(0, world, live.float())
 
     # ------------------------------------------------------------------------------------------- overflow
     def buffer_usage(self) -> dict[str, int]:

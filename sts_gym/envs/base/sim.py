@@ -48,7 +48,32 @@ def warp_device(device: str) -> str:
     raise ValueError(f"unsupported device {device!r}: use 'cpu' or 'cuda[:N]'")
 
 
-class BatchedSim:
+class WorldFieldsMixin:
+    """Per-world helpers shared by the simulators (BatchedSim, MujocoCSim), written against their torch views."""
+
+    def set_static_geom_pos(self, geom_id: int, pos: torch.Tensor) -> None:
+        """Move a geom of the world body per world (pos: (nworld, 3)).
+
+        mujoco_warp computes the pose of geoms attached to the world body once, in make_data, so the batched
+        model field and the cached world position are written together.
+        """
+        if "geom_pos" not in self.model_fields:
+            raise RuntimeError("geom_pos is not a batched model field: add it to SimOptions.batched_model_fields")
+        if self.mjm.geom_bodyid[geom_id] != 0:
+            raise ValueError(f"geom {geom_id} is not attached to the world body")
+        self.model_fields["geom_pos"][:, geom_id] = pos
+        self.geom_xpos[:, geom_id] = pos
+
+    def count_contacts(self, pair_mask: torch.Tensor) -> torch.Tensor:
+        """Per-world number of live contacts whose geom pair is True in `pair_mask` (ngeom, ngeom); no sync."""
+        g = self.contact_geom.long()
+        live = (self._contact_index < self.nacon[0]) & pair_mask[g[:, 0], g[:, 1]]
+        counts = torch.zeros(self.nworld, device=self.torch_device)
+        world = self.contact_worldid.long().clamp(0, self.nworld - 1)
+        return counts.index_add_(0, world, live.float())
+
+
+class BatchedSim(WorldFieldsMixin):
     """`nworld` copies of an `MjModel` stepped together with mujoco_warp.
 
     Attributes named like MuJoCo's (qpos, qvel, ctrl, xfrc_applied, xpos, xquat, site_xpos, sensordata, ...) are
@@ -148,27 +173,6 @@ class BatchedSim:
         self.qfrc_applied.masked_fill_(m, 0.0)
         self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
         self.time.masked_fill_(mask, 0.0)
-
-    def set_static_geom_pos(self, geom_id: int, pos: torch.Tensor) -> None:
-        """Move a geom of the world body per world (pos: (nworld, 3)).
-
-        mujoco_warp computes the pose of geoms attached to the world body once, in make_data, so the batched
-        model field and the cached world position are written together.
-        """
-        if "geom_pos" not in self.model_fields:
-            raise RuntimeError("geom_pos is not a batched model field: add it to SimOptions.batched_model_fields")
-        if self.mjm.geom_bodyid[geom_id] != 0:
-            raise ValueError(f"geom {geom_id} is not attached to the world body")
-        self.model_fields["geom_pos"][:, geom_id] = pos
-        self.geom_xpos[:, geom_id] = pos
-
-    def count_contacts(self, pair_mask: torch.Tensor) -> torch.Tensor:
-        """Per-world number of live contacts whose geom pair is True in `pair_mask` (ngeom, ngeom); no sync."""
-        g = self.contact_geom.long()
-        live = (self._contact_index < self.nacon[0]) & pair_mask[g[:, 0], g[:, 1]]
-        counts = torch.zeros(self.nworld, device=self.torch_device)
-        world = self.contact_worldid.long().clamp(0, self.nworld - 1)
-        return counts.index_add_(0, world, live.float())
 
     # ----------------------------------------------------------------------------------------------- overflow
     def _track_buffers(self) -> None:
