@@ -28,7 +28,7 @@ _ARM_KP, _ARM_KD = [100, 100, 50, 50, 20, 20, 20], [2, 2, 2, 2, 1, 1, 1]
 
 class G1StsCfg(HumanoidCfg):
     class env(HumanoidCfg.env):
-        num_envs = 4096
+        num_envs = 16384  # the fastest training of 4096 / 8192 / 16384 on an H100 (README, Performance)
         episode_length_s = 40.0  # 2000 steps at 50 Hz
         log_interval = 24  # steps between published episode statistics (one rsl-rl rollout)
 
