@@ -111,3 +111,30 @@ def test_play_without_flags_uses_the_shipped_policy():
     assert resolve_checkpoint(args, train_cfg) == shipped
     state = torch.load(shipped, map_location="cpu", weights_only=False)
     assert "curriculum" in state["infos"]["env_state"]
+
+
+def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(tmp_path):
+    from sts_gym.envs.g1.g1_sts import G1Sts
+    from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsCfgPPO
+
+    class UprightCfg(G1StsCfg):
+        class rewards(G1StsCfg.rewards):
+            class scales(G1StsCfg.rewards.scales):
+                upright = 3.0
+
+    class UprightPPO(G1StsCfgPPO):
+        class runner(G1StsCfgPPO.runner):
+            experiment_name = "upright"
+
+    class Upright(G1Sts):
+        def _reward_upright(self):
+            return torch.exp(-self.trunk_tilt**2)
+
+    task_registry.register("upright_test", Upright, UprightCfg(), UprightPPO(), overwrite=True)
+    args = get_args(["--task=upright_test", "--num_envs", "2", "--device", "cpu", "--max_iterations", "1",
+                     "--logdir", str(tmp_path)])
+    train_script.train(args)
+    ckpt = Path(get_load_path(str(tmp_path / "upright")))
+    assert ckpt.is_file()
+    env, _ = task_registry.make_env("upright_test", args=args)
+    assert "upright" in env.reward_names and env.reward_scales["upright"] == 3.0

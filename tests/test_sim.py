@@ -11,7 +11,9 @@ import torch
 
 from sts_gym.envs.base.sim import BatchedSim, ContactBufferOverflow, SimOptions, geom_id, warp_device
 
-SCENE = Path(__file__).resolve().parents[1] / "resources" / "robots" / "g1" / "scene_sts.xml"
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "resources" / "robots" / "g1" / "scene_sts.xml"
+FIGURES = ROOT.parent / "shared" / "reference" / "g1_29dof_figures.json"
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +35,37 @@ def test_model_matches_published_figures(mjm):
     assert tuple(knee.forcerange) == (-139.0, 139.0)
     assert mjm.opt.timestep == pytest.approx(0.002)
     assert all(mjm.dof_armature[6:] > 0), "every joint needs motor armature for a stable PD at 2 ms"
+
+
+@pytest.mark.skipif(not FIGURES.is_file(), reason="the published figures (../shared/reference) are not here")
+def test_model_matches_the_figures_file(mjm):
+    import json
+
+    fig = json.loads(FIGURES.read_text())
+    assert [mjm.joint(i).name for i in range(1, mjm.njnt)] == fig["joint_order"]
+    assert mjm.body_subtreemass[1] == pytest.approx(fig["total_mass_kg"], abs=1e-3)
+    for j in fig["joints"]:
+        np.testing.assert_allclose(mjm.joint(j["name"]).range, j["range"], atol=1e-6)
+        np.testing.assert_allclose(mjm.joint(j["name"]).axis, j["axis"], atol=1e-6)
+    limits = fig["torque_limits_Nm_by_joint_kind"]
+    for name in fig["joint_order"]:
+        kind = name.removeprefix("left_").removeprefix("right_").removesuffix("_joint")
+        assert mjm.actuator(name.removesuffix("_joint")).forcerange[1] == limits[kind]
+    for b in fig["bodies"]:
+        assert mjm.body(b["name"]).mass[0] == pytest.approx(b["inertial"]["mass"])
+
+
+def test_pd_law_holds_at_a_substep(mjm):
+    sim = BatchedSim(mjm, 2, "cpu", SimOptions(substeps=1))
+    sim.step()  # some motion, so that qdot is not zero
+    q, qd = sim.qpos[:, 7:].clone(), sim.qvel[:, 6:].clone()
+    u = q + 0.01 * torch.linspace(-1, 1, 29)
+    sim.ctrl.copy_(u)
+    sim.step()
+    kp = torch.as_tensor(mjm.actuator_gainprm[:, 0], dtype=torch.float32)
+    kd = -torch.as_tensor(mjm.actuator_biasprm[:, 2], dtype=torch.float32)
+    expected = kp * (u - q) - kd * qd  # small offsets: no joint saturates
+    torch.testing.assert_close(sim.actuator_force, expected, atol=1e-3, rtol=1e-4)
 
 
 def test_seat_height_is_a_per_world_field(mjm):
