@@ -21,7 +21,7 @@ import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
 from sts_gym.utils.helpers import add_common_args  # noqa: E402
-from sts_gym.utils.policy_io import export_policy, resolve_checkpoint  # noqa: E402
+from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
 
@@ -32,7 +32,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--seconds", type=float, default=8.0, help="rollout length (s)")
     g.add_argument("--lane", type=int, default=None, help="chair lane of env 0 (default: random)")
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
-    g.add_argument("--out", type=str, default=None, help="folder for video and exports (default: next to the checkpoint)")
+    g.add_argument("--out", type=str, default=None,
+                   help="folder for video and exports (default: <run>/exported; logs/play/<task>_shipped_policy for "
+                        "shipped policy)")
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
@@ -52,7 +54,12 @@ def play(args: argparse.Namespace) -> dict:
     runner.load(str(ckpt), map_location=env.device)
     env.set_evaluation_mode(lanes=None if args.lane is None else torch.full((env.num_envs,), args.lane))
 
-    out = Path(args.out) if args.out else ckpt.parent / "exported"
+    if args.out:
+        out = Path(args.out)
+    elif ckpt == shipped_checkpoint(args.task):  # keep the shipped folder as it was released
+        out = Path(args.logdir) / "play" / f"{args.task}_shipped_policy"
+    else:
+        out = ckpt.parent / "exported"
     out.mkdir(parents=True, exist_ok=True)
     exported = export_policy(runner, out)
     print(f"[play] exported {', '.join(str(p) for p in exported)}")
