@@ -34,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
     g.add_argument("--out", type=str, default=None,
                    help="folder for video and exports (default: <run>/exported; logs/play/<task>_shipped_policy for "
-                        "shipped policy)")
+                        "the shipped policy)")
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
