@@ -138,3 +138,12 @@ def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(t
     assert ckpt.is_file()
     env, _ = task_registry.make_env("upright_test", args=args)
     assert "upright" in env.reward_names and env.reward_scales["upright"] == 3.0
+
+
+def test_benchmark_stage_profile_times_every_stage_and_restores_the_env():
+    from sts_gym.scripts.benchmark import STAGES, stage_profile
+
+    env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]))
+    stages = stage_profile(env, torch.zeros(2, 29), steps=2)
+    assert set(stages) == set(STAGES) and all(v > 0 for v in stages.values())
+    assert "step" not in vars(env.sim) and "compute_reward" not in vars(env)

@@ -8,7 +8,8 @@ Prints a table and writes JSON. Columns (control steps per second = env-steps/s,
   (b) vecenv      our VecEnv.step: PD targets, assist, observations, rewards, COP, curriculum, resets
   (a)+ppo         bare stepping + trivial obs/reward + rsl-rl PPO (collection + update): the upper bound for (c)
   (c) train       a full rsl-rl PPO iteration on our env (collection + update)
-Warm-up excluded, synchronised timing, medians of repeats; the card's name and GPU memory are recorded.
+Warm-up excluded, synchronised timing, medians of repeats; the card's name and GPU memory are recorded, and
+the milliseconds per step of each stage of VecEnv.step (synchronised around each stage) are printed after the table.
 """
 
 from __future__ import annotations
@@ -39,6 +40,39 @@ def _median_rate(fn, steps: int, repeats: int, num_envs: int, device: str) -> fl
         _sync(device)
         rates.append(steps * num_envs / (time.perf_counter() - t))
     return statistics.median(rates)
+
+
+STAGES = ("pre_physics_step", "sim.step", "compute_derived", "check_termination", "compute_reward",
+          "update_curriculum", "reset_idx", "compute_observations")
+
+
+def stage_profile(env, actions: torch.Tensor, steps: int) -> dict[str, float]:
+    """Median milliseconds per control step of each stage of `env.step`, synchronised around every stage."""
+    device = str(env.device)
+    times: dict[str, list[float]] = {k: [] for k in STAGES}
+    originals = {}
+    for name in STAGES:
+        owner, attr = (env.sim, "step") if name == "sim.step" else (env, name)
+        fn = getattr(owner, attr)
+        originals[name] = (owner, attr)
+
+        def timed(*a, _fn=fn, _name=name, **kw):
+            _sync(device)
+            t = time.perf_counter()
+            out = _fn(*a, **kw)
+            _sync(device)
+            times[_name].append((time.perf_counter() - t) * 1e3)
+            return out
+
+        setattr(owner, attr, timed)
+    try:
+        for _ in range(steps):
+            env.step(actions)
+    finally:
+        for owner, attr in originals.values():
+            delattr(owner, attr)  # back to the class's method
+    # reset_idx runs compute_derived again inside it: report it on its own line, not twice in the total.
+    return {k: statistics.median(v) if v else 0.0 for k, v in times.items()}
 
 
 def _gpu_used_mib(device: str) -> float | None:
@@ -112,6 +146,7 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
         env.step(actions)
     out["vecenv_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
     out["gpu_mem_env_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
+    out["stage_ms"] = stage_profile(env, actions, max(3, steps // 4))
 
     # (a)+PPO and (c) with rsl-rl's runner, no logging
     bare = _BareEnv(env)
@@ -170,6 +205,9 @@ def main() -> None:
             raise SystemExit(f"benchmark at num_envs={n} failed (exit {res.returncode})")
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
         print(f"num_envs={n}: {rows[-1]['train_steps_per_s']:,.0f} env-steps/s training", flush=True)
+    for r in rows:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items())
+        print(f"num_envs={r['num_envs']} ms per step by stage (synchronised): {stages}")
     best = max(rows, key=lambda r: r["train_steps_per_s"])
     report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
     a.out.write_text(json.dumps(report, indent=2))
