@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 
 import pytest
 import torch
 
+from sts_gym.envs.base.base_config import BaseConfig
 from sts_gym.utils import distributed as dist_mod
 from sts_gym.utils.distributed import (
     DistInfo,
@@ -17,21 +17,9 @@ from sts_gym.utils.distributed import (
     is_main_process,
     rank_seed,
 )
-from sts_gym.utils.helpers import STS_GYM_ROOT_DIR, get_args
+from sts_gym.utils.helpers import get_args
 from sts_gym.utils.task_registry import TaskRegistry, write_run_configs
 
-
-def _load_base_config():
-    """Load base_config.py by path: importing ``sts_gym.envs...`` would run ``sts_gym/envs/__init__.py``,
-    which registers the tasks and imports the simulator; these unit tests must not depend on it."""
-    path = os.path.join(STS_GYM_ROOT_DIR, "sts_gym", "envs", "base", "base_config.py")
-    spec = importlib.util.spec_from_file_location("_sts_gym_base_config_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.BaseConfig
-
-
-BaseConfig = _load_base_config()
 
 TORCHRUN_VARS = ("WORLD_SIZE", "RANK", "LOCAL_RANK")
 

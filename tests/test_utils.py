@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -17,6 +16,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from sts_gym.envs.base.base_config import BaseConfig
 from sts_gym.utils import math as qm
 from sts_gym.utils.helpers import (
     CPU_DEFAULT_NUM_ENVS,
@@ -33,19 +33,6 @@ from sts_gym.utils.helpers import (
     update_class_from_dict,
 )
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, resolve_runner_class
-
-
-def _load_base_config():
-    """Load base_config.py by path: importing ``sts_gym.envs...`` would run ``sts_gym/envs/__init__.py``,
-    which registers the tasks and imports the simulator; these unit tests must not depend on it."""
-    path = os.path.join(STS_GYM_ROOT_DIR, "sts_gym", "envs", "base", "base_config.py")
-    spec = importlib.util.spec_from_file_location("_sts_gym_base_config_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.BaseConfig
-
-
-BaseConfig = _load_base_config()
 
 
 # --------------------------------------------------------------------------------------

@@ -240,18 +240,6 @@ class MujocoCSim(WorldFieldsMixin):
 
         self._run(op)
 
-    # ------------------------------------------------------------------------------------------- resets
-    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor | None = None) -> None:
-        """Set the state of the worlds where `mask` is True (written into MjData at the next call)."""
-        m = mask.view(-1, 1)
-        self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        self.qvel.copy_(torch.where(m, 0.0 if qvel is None else qvel, self.qvel))
-        self.qacc_warmstart.masked_fill_(m, 0.0)
-        self.qacc.masked_fill_(m, 0.0)
-        self.qfrc_applied.masked_fill_(m, 0.0)
-        self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
-        self.time.masked_fill_(mask, 0.0)
-
     # ------------------------------------------------------------------------------------------- overflow
     def buffer_usage(self) -> dict[str, int]:
         """Peak contact/constraint usage since construction."""

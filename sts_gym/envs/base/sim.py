@@ -51,6 +51,21 @@ def warp_device(device: str) -> str:
 class WorldFieldsMixin:
     """Per-world helpers shared by the simulators (BatchedSim, MujocoCSim), written against their torch views."""
 
+    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor | None = None) -> None:
+        """Set the state of the worlds where `mask` is True; no host sync.
+
+        `qpos`/`qvel` are (nworld, nq)/(nworld, nv) full-size tensors whose masked rows are used. Clears the
+        applied forces, accelerations and solver warm start of those worlds, so nothing leaks from the last episode.
+        """
+        m = mask.view(-1, 1)
+        self.qpos.copy_(torch.where(m, qpos, self.qpos))
+        self.qvel.copy_(torch.where(m, 0.0 if qvel is None else qvel, self.qvel))
+        self.qacc_warmstart.masked_fill_(m, 0.0)
+        self.qacc.masked_fill_(m, 0.0)
+        self.qfrc_applied.masked_fill_(m, 0.0)
+        self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
+        self.time.masked_fill_(mask, 0.0)
+
     def set_static_geom_pos(self, geom_id: int, pos: torch.Tensor) -> None:
         """Move a geom of the world body per world (pos: (nworld, 3)).
 
@@ -157,22 +172,6 @@ class BatchedSim(WorldFieldsMixin):
         with wp.ScopedDevice(self.wp_device):
             mjw.kinematics(self.model, self.data)
             mjw.com_pos(self.model, self.data)
-
-    # ------------------------------------------------------------------------------------------------- resets
-    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor | None = None) -> None:
-        """Set the state of the worlds where `mask` is True; no host sync.
-
-        `qpos`/`qvel` are (nworld, nq)/(nworld, nv) full-size tensors whose masked rows are used. Clears ctrl,
-        applied forces and the solver warm start of those worlds, so nothing leaks from the previous episode.
-        """
-        m = mask.view(-1, 1)
-        self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        self.qvel.copy_(torch.where(m, 0.0 if qvel is None else qvel, self.qvel))
-        self.qacc_warmstart.masked_fill_(m, 0.0)
-        self.qacc.masked_fill_(m, 0.0)
-        self.qfrc_applied.masked_fill_(m, 0.0)
-        self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
-        self.time.masked_fill_(mask, 0.0)
 
     # ----------------------------------------------------------------------------------------------- overflow
     def _track_buffers(self) -> None:
