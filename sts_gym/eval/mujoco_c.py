@@ -241,15 +241,9 @@ class MujocoCSim(WorldFieldsMixin):
         self._run(op)
 
     # ------------------------------------------------------------------------------------------- overflow
-    def buffer_usage(self) -> dict[str, int]:
-        """Peak contact/constraint usage since construction."""
-        return {
-            "max_contacts_total": int(self.max_nacon),
-            "contact_capacity_total": self.naconmax,
-            "max_constraints_per_world": int(self.max_nefc),
-            "constraint_capacity_per_world": self.opt.njmax,
-            "overflow_bits": int(self.overflow_bits),
-        }
+    def overflow_bits_seen(self) -> int:
+        """MuJoCo C warning bits (not Warp's OverflowType) and our contact-pool bit."""
+        return int(self.overflow_bits)
 
     def check_overflow(self) -> None:
         """Raise ContactBufferOverflow if MuJoCo ran out of arena or the contact pool mirror ran full.

@@ -66,6 +66,16 @@ class WorldFieldsMixin:
         self.xfrc_applied.masked_fill_(m.view(-1, 1, 1), 0.0)
         self.time.masked_fill_(mask, 0.0)
 
+    def buffer_usage(self) -> dict[str, int]:
+        """Peak contact/constraint usage since construction, and the overflow bits seen (one host sync)."""
+        return {
+            "max_contacts_total": int(self.max_nacon),
+            "contact_capacity_total": self.naconmax,
+            "max_constraints_per_world": int(self.max_nefc),
+            "constraint_capacity_per_world": self.opt.njmax,
+            "overflow_bits": self.overflow_bits_seen(),
+        }
+
     def set_static_geom_pos(self, geom_id: int, pos: torch.Tensor) -> None:
         """Move a geom of the world body per world (pos: (nworld, 3)).
 
@@ -180,15 +190,8 @@ class BatchedSim(WorldFieldsMixin):
         bits = ((self.overflow.unsqueeze(1) >> self._bit_shifts) & 1).amax(dim=0) > 0
         self.overflow_seen.logical_or_(bits)
 
-    def buffer_usage(self) -> dict[str, int]:
-        """Peak contact/constraint usage since construction (one host sync)."""
-        return {
-            "max_contacts_total": int(self.max_nacon),
-            "contact_capacity_total": self.naconmax,
-            "max_constraints_per_world": int(self.max_nefc),
-            "constraint_capacity_per_world": self.opt.njmax,
-            "overflow_bits": sum(1 << i for i, on in enumerate(self.overflow_seen.tolist()) if on),
-        }
+    def overflow_bits_seen(self) -> int:
+        return sum(1 << i for i, on in enumerate(self.overflow_seen.tolist()) if on)
 
     def check_overflow(self) -> None:
         """Raise ContactBufferOverflow, with the numbers to raise, if any buffer ran full (one host sync)."""
