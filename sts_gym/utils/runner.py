@@ -1,18 +1,30 @@
-"""rsl-rl's OnPolicyRunner, with the env's own state (curriculum, reward scaler) inside every checkpoint."""
+"""rsl-rl's OnPolicyRunner, with the env's own state (curriculum, reward scaler) inside every checkpoint.
+
+Checkpoints are written atomically (a temporary file renamed into place).
+"""
 
 from __future__ import annotations
 
+import torch
 from rsl_rl.runners import OnPolicyRunner
+
+from sts_gym.utils.checkpoints import atomic_write
 
 ENV_STATE_KEY = "env_state"
 
 
 class StsRunner(OnPolicyRunner):
     def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint plus the env state, written atomically."""
         infos = dict(infos or {})
         if hasattr(self.env, "state_dict"):
             infos[ENV_STATE_KEY] = self.env.state_dict()
-        super().save(path, infos)
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = infos
+        with atomic_write(path) as f:
+            torch.save(saved, f)
+        self.logger.save_model(path, self.current_learning_iteration)
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None):
         infos = super().load(path, load_cfg, strict, map_location)

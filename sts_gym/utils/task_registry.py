@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
 from sts_gym.utils.helpers import (
     CPU_DEFAULT_NUM_ENVS,
@@ -116,7 +117,7 @@ def write_run_configs(log_dir: str | None, configs: Mapping[str, Any], info: Dis
     paths = []
     for name, config in configs.items():
         path = os.path.join(log_dir, f"{name}.json")
-        with open(path, "w", encoding="utf-8") as f:
+        with atomic_write(path, text=True) as f:
             json.dump(_plain(config), f, indent=2, sort_keys=True, default=_json_default)
         paths.append(path)
     return paths
