@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from datetime import datetime
 
 import pytest
 import torch
@@ -12,7 +13,7 @@ from test_utils import DummyEnv, EnvCfg, TrainCfg
 from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.helpers import get_args
 from sts_gym.utils.runner import StsRunner
-from sts_gym.utils.task_registry import TaskRegistry, write_run_configs
+from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 
 
 class StsTrainCfg(TrainCfg):
@@ -88,3 +89,10 @@ def test_config_json_that_fails_midway_leaves_the_previous_one(tmp_path, monkeyp
     with pytest.raises(OSError):
         write_run_configs(str(tmp_path), {"args": {"seed": 2}})
     assert json.loads((tmp_path / "args.json").read_text()) == {"seed": 1} and _no_temp_files(tmp_path)
+
+
+def test_two_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
+    now = datetime(2026, 3, 4, 5, 6, 7)
+    first = make_log_dir(str(tmp_path), "exp", "run", now)
+    second = make_log_dir(str(tmp_path), "exp", "run", now)
+    assert first != second and os.path.isdir(first) and os.path.isdir(second)

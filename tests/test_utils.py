@@ -690,11 +690,9 @@ def test_make_log_dir(tmp_path):
     from datetime import datetime
 
     now = datetime(2026, 3, 4, 5, 6, 7)
-    assert make_log_dir("/r", "exp", "run", now) == "/r/exp/2026-03-04_05-06-07_run"
-    assert make_log_dir("/r", "exp", "", now) == "/r/exp/2026-03-04_05-06-07"
-    first = make_log_dir(str(tmp_path), "exp", "run", now)
-    os.makedirs(first)
-    second = make_log_dir(str(tmp_path), "exp", "run", now)  # same second: never reuse a run folder
-    assert second == first + "_1" and sorted([second, first]) == [first, second]
+    root = str(tmp_path)
+    assert make_log_dir(root, "exp", "run", now) == os.path.join(root, "exp", "2026-03-04_05-06-07_run")
+    assert make_log_dir(root, "exp", "", now) == os.path.join(root, "exp", "2026-03-04_05-06-07")
+    assert os.path.isdir(os.path.join(root, "exp", "2026-03-04_05-06-07_run"))  # created, i.e. claimed
     with pytest.raises(ValueError, match="experiment_name is empty"):
-        make_log_dir("/r", "", "run")
+        make_log_dir(root, "", "run")

@@ -70,10 +70,10 @@ def resolve_runner_class(spec: str | type | None) -> type:
 
 
 def make_log_dir(log_root: str, experiment_name: str, run_name: str = "", now: datetime | None = None) -> str:
-    """``<log_root>/<experiment_name>/<YYYY-mm-dd_HH-MM-SS>[_<run_name>]`` (not created).
+    """Create and return ``<log_root>/<experiment_name>/<YYYY-mm-dd_HH-MM-SS>[_<run_name>]``.
 
-    If that folder already exists (two runs started in the same second), ``_1``, ``_2``, ...
-    is appended so runs never share a folder.
+    The folder is claimed atomically: if it already exists (another run started in the same second),
+    ``_1``, ``_2``, ... is appended, so two runs never share a folder.
     """
     if not experiment_name:
         raise ValueError("train_cfg.runner.experiment_name is empty; set it or pass --experiment_name.")
@@ -81,9 +81,12 @@ def make_log_dir(log_root: str, experiment_name: str, run_name: str = "", now: d
     name = f"{stamp}_{run_name}" if run_name else stamp
     base = os.path.join(os.path.abspath(os.path.expanduser(log_root)), experiment_name, name)
     path, i = base, 1
-    while os.path.exists(path):
-        path, i = f"{base}_{i}", i + 1
-    return path
+    while True:
+        try:
+            os.makedirs(path, exist_ok=False)  # fails if the folder exists, even if another process just made it
+            return path
+        except FileExistsError:
+            path, i = f"{base}_{i}", i + 1
 
 
 def _json_default(value: Any) -> Any:
