@@ -1,4 +1,4 @@
-"""Checkpoints on the dummy task: atomic writes."""
+"""Checkpoints on the dummy task: atomic writes, torn files skipped, one-line errors."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import torch
 from test_utils import DummyEnv, EnvCfg, TrainCfg
 
-from sts_gym.utils.checkpoints import atomic_write
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.checkpoints import CheckpointError, atomic_write, load_checkpoint_file
+from sts_gym.utils.helpers import get_args, get_load_path
 from sts_gym.utils.runner import StsRunner
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 
@@ -32,6 +32,10 @@ def _runner(registry: TaskRegistry, logdir, *flags: str, task: str = "dummy") ->
     env, _ = registry.make_env(task, args)
     runner, _ = registry.make_alg_runner(env, task, args)
     return runner
+
+
+def _runs(logdir) -> list[str]:
+    return sorted(os.listdir(logdir / "dummy"))
 
 
 def _no_temp_files(folder) -> bool:
@@ -96,3 +100,53 @@ def test_two_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
     first = make_log_dir(str(tmp_path), "exp", "run", now)
     second = make_log_dir(str(tmp_path), "exp", "run", now)
     assert first != second and os.path.isdir(first) and os.path.isdir(second)
+
+
+# --------------------------------------------------------------------------------------
+# Reading: torn files skipped, one-line errors
+# --------------------------------------------------------------------------------------
+
+
+def _torn_copies(run_dir) -> None:
+    """model_10.pt truncated and model_12.pt empty, as a kill during a save would have left them."""
+    good = open(os.path.join(run_dir, "model_2.pt"), "rb").read()
+    with open(os.path.join(run_dir, "model_10.pt"), "wb") as f:
+        f.write(good[: len(good) // 2])
+    open(os.path.join(run_dir, "model_12.pt"), "wb").close()
+
+
+def test_latest_checkpoint_skips_torn_ones_with_a_warning(trained, tmp_path):
+    run_dir = trained.logger.log_dir
+    _torn_copies(run_dir)
+    with pytest.warns(UserWarning) as warned:
+        assert get_load_path(str(tmp_path / "dummy")) == os.path.join(run_dir, "model_2.pt")
+    messages = [str(w.message) for w in warned]
+    assert any("model_12.pt is empty" in m for m in messages)
+    assert any("model_10.pt is corrupt or truncated" in m for m in messages)
+
+
+def test_latest_run_with_only_torn_checkpoints_falls_back_to_the_previous_run(trained, tmp_path):
+    crashed = tmp_path / "dummy" / "2999-01-01_00-00-00_crashed"
+    crashed.mkdir()
+    (crashed / "model_0.pt").write_bytes(b"")
+    with pytest.warns(UserWarning, match="empty"):
+        assert get_load_path(str(tmp_path / "dummy")) == os.path.join(trained.logger.log_dir, "model_2.pt")
+
+
+@pytest.mark.parametrize("it, fault", [(10, "is corrupt or truncated"), (12, r"is empty \(0 bytes\)")])
+def test_a_torn_checkpoint_asked_for_is_a_one_line_error_naming_it(trained, tmp_path, it, fault):
+    _torn_copies(trained.logger.log_dir)
+    path = os.path.join(trained.logger.log_dir, f"model_{it}.pt")
+    with pytest.raises(CheckpointError, match=rf"^checkpoint {path} {fault}") as e:
+        get_load_path(str(tmp_path / "dummy"), checkpoint=it)
+    assert "\n" not in str(e.value)
+    with pytest.raises(CheckpointError, match=rf"^checkpoint {path} {fault}"):
+        load_checkpoint_file(path)
+
+
+def test_a_failed_resume_creates_no_run_folder(trained, registry, tmp_path):
+    _torn_copies(trained.logger.log_dir)
+    runs = _runs(tmp_path)
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        _runner(registry, tmp_path, "--resume", "--checkpoint", "10")
+    assert _runs(tmp_path) == runs

@@ -230,7 +230,7 @@ def _make_run(root, name, its=()):
     run = root / name
     run.mkdir(parents=True)
     for it in its:
-        (run / f"model_{it}.pt").write_bytes(b"")
+        torch.save({"actor_state_dict": {}, "iter": it}, run / f"model_{it}.pt")
     return run
 
 

@@ -1,4 +1,7 @@
-"""Checkpoint files: written atomically, so that a kill mid-save never leaves a torn one."""
+"""Checkpoint files: atomic writes, and reading them with one-line errors that name the file.
+
+Imports torch only (not rsl-rl, MuJoCo or Warp).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +10,19 @@ import os
 import uuid
 from collections.abc import Iterator
 from typing import IO, Any
+
+import torch
+
+NETWORK_KEYS = ("actor_state_dict", "critic_state_dict")
+"""The networks of an rsl-rl PPO checkpoint."""
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be used as asked; the message is one line that names the file."""
+
+
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """No checkpoint where one was asked for."""
 
 
 @contextlib.contextmanager
@@ -31,3 +47,33 @@ def atomic_write(path: str | os.PathLike, text: bool = False) -> Iterator[IO[Any
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+def load_checkpoint_file(path: str | os.PathLike, map_location: str | None = None) -> dict[str, Any]:
+    """``torch.load`` of an rsl-rl training checkpoint; an empty, torn or foreign file raises ``CheckpointError``."""
+    path = os.fspath(path)
+    try:
+        size = os.path.getsize(path)
+    except FileNotFoundError:
+        raise CheckpointNotFoundError(f"checkpoint {path} does not exist") from None
+    if size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    try:
+        loaded = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception:  # torch.load fails in many ways (zip, pickle, EOF) on a damaged file; all mean the same here
+        raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({size} bytes): it cannot be read") from None
+    if not isinstance(loaded, dict) or NETWORK_KEYS[0] not in loaded:
+        raise CheckpointError(
+            f"checkpoint {path} is not an rsl-rl training checkpoint (no {NETWORK_KEYS[0]}; "
+            "policy.pt / policy.onnx are exports, not checkpoints)"
+        )
+    return loaded
+
+
+def checkpoint_problem(path: str | os.PathLike) -> str | None:
+    """Why ``path`` cannot be loaded as a checkpoint, or ``None`` if it can."""
+    try:
+        load_checkpoint_file(path, map_location="cpu")
+    except CheckpointError as e:
+        return str(e)
+    return None

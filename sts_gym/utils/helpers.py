@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from sts_gym.utils.checkpoints import CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+
 STS_GYM_ROOT_DIR: str = str(Path(__file__).resolve().parents[2])
 """Repository root (the folder holding ``sts_gym/``, ``logs/``, ``resources/``)."""
 
@@ -165,63 +167,75 @@ def get_load_path(root: str, load_run: str | int | None = -1, checkpoint: int | 
         load_run: ``-1`` (or ``None`` / ``""``) = latest run that has a checkpoint; another int = index into the
             runs sorted by name (``-2`` = the one before the latest); a string = a run
             folder name inside ``root`` or an absolute path to a run folder.
-        checkpoint: ``-1`` (or ``None``) = the highest ``model_<it>.pt``; otherwise ``model_<checkpoint>.pt``.
+        checkpoint: ``-1`` (or ``None``) = the highest ``model_<it>.pt`` that can be read: an empty or torn one
+            is skipped with a warning (with ``load_run`` -1, into earlier runs too); otherwise
+            ``model_<checkpoint>.pt``, which must be readable.
 
     Raises:
-        FileNotFoundError: ``root`` missing or without runs, run missing, or checkpoint missing.
+        CheckpointNotFoundError (a FileNotFoundError): ``root`` missing or without runs, run missing, or
+            checkpoint missing.
+        CheckpointError: the checkpoint asked for by number cannot be read.
     """
     root = os.path.abspath(os.path.expanduser(str(root)))
     if load_run is None or load_run == "":
         load_run = -1
-    run_dir: str | None = None
-    if isinstance(load_run, (str, os.PathLike)) and os.path.isdir(os.path.join(root, os.fspath(load_run))):
-        run_dir = os.path.join(root, os.fspath(load_run))  # also covers absolute paths
-
-    if run_dir is None:
-        if not os.path.isdir(root):
-            raise FileNotFoundError(
-                f"Experiment folder {root!r} does not exist. Check --experiment_name / --logdir, "
-                "or train first (runs are saved under <logdir>/<experiment_name>/)."
-            )
-        runs = list_runs(root)
-        index = _as_run_index(load_run)
-        if index is None:
-            raise FileNotFoundError(
-                f"Run {load_run!r} not found in {root!r}. Available runs: {runs or 'none'}. "
-                "Pass --load_run <run folder name>, an absolute run path, or -1 for the latest."
-            )
-        if not runs:
-            raise FileNotFoundError(f"No runs in experiment folder {root!r}; train first or fix --experiment_name.")
-        if index == -1:
-            with_ckpt = [r for r in runs if list_checkpoints(os.path.join(root, r))]
-            if not with_ckpt:
-                raise FileNotFoundError(
-                    f"No run in {root!r} has a model_<it>.pt checkpoint (runs found: {runs})."
-                )
-            if with_ckpt[-1] != runs[-1]:
-                print(f"[get_load_path] Latest run {runs[-1]!r} has no checkpoint; using {with_ckpt[-1]!r}.")
-            run_dir = os.path.join(root, with_ckpt[-1])
-        else:
-            if not -len(runs) <= index < len(runs):
-                raise FileNotFoundError(
-                    f"Run index {index} out of range: {root!r} has {len(runs)} runs: {runs}."
-                )
-            run_dir = os.path.join(root, runs[index])
-
-    its = list_checkpoints(run_dir)
+    run_dirs = _runs_to_search(root, load_run)
     if checkpoint is None or checkpoint == -1:
-        if not its:
-            raise FileNotFoundError(
-                f"Run folder {run_dir!r} has no model_<it>.pt checkpoint "
-                f"(contents: {sorted(os.listdir(run_dir))}). Pick another run with --load_run."
+        for run_dir in run_dirs:
+            for it in reversed(list_checkpoints(run_dir)):
+                path = os.path.join(run_dir, f"model_{it}.pt")
+                problem = checkpoint_problem(path)
+                if problem is None:
+                    return path
+                warnings.warn(f"skipping {problem}; trying the previous checkpoint", stacklevel=2)
+        if len(run_dirs) == 1 and not list_checkpoints(run_dirs[0]):
+            raise CheckpointNotFoundError(
+                f"Run folder {run_dirs[0]!r} has no model_<it>.pt checkpoint "
+                f"(contents: {sorted(os.listdir(run_dirs[0]))}). Pick another run with --load_run."
             )
-        return os.path.join(run_dir, f"model_{its[-1]}.pt")
+        raise CheckpointNotFoundError(f"No readable model_<it>.pt checkpoint in {', '.join(map(repr, run_dirs))}.")
+    run_dir = run_dirs[0]
+    its = list_checkpoints(run_dir)
     if checkpoint not in its:
-        raise FileNotFoundError(
+        raise CheckpointNotFoundError(
             f"Checkpoint model_{checkpoint}.pt not found in {run_dir!r}. Available iterations: {its or 'none'}; "
             "use --checkpoint -1 for the latest."
         )
-    return os.path.join(run_dir, f"model_{checkpoint}.pt")
+    path = os.path.join(run_dir, f"model_{checkpoint}.pt")
+    load_checkpoint_file(path, map_location="cpu")  # raises, naming the file, if it cannot be read
+    return path
+
+
+def _runs_to_search(root: str, load_run: str | int) -> list[str]:
+    """Run folders that ``load_run`` selects, newest first: one, or for ``-1`` every run that has a checkpoint."""
+    if isinstance(load_run, (str, os.PathLike)) and os.path.isdir(os.path.join(root, os.fspath(load_run))):
+        return [os.path.join(root, os.fspath(load_run))]  # also covers absolute paths
+    if not os.path.isdir(root):
+        raise CheckpointNotFoundError(
+            f"Experiment folder {root!r} does not exist. Check --experiment_name / --logdir, "
+            "or train first (runs are saved under <logdir>/<experiment_name>/)."
+        )
+    runs = list_runs(root)
+    index = _as_run_index(load_run)
+    if index is None:
+        raise CheckpointNotFoundError(
+            f"Run {load_run!r} not found in {root!r}. Available runs: {runs or 'none'}. "
+            "Pass --load_run <run folder name>, an absolute run path, or -1 for the latest."
+        )
+    if not runs:
+        raise CheckpointNotFoundError(f"No runs in experiment folder {root!r}; train first or fix --experiment_name.")
+    if index == -1:
+        with_ckpt = [r for r in runs if list_checkpoints(os.path.join(root, r))]
+        if not with_ckpt:
+            raise CheckpointNotFoundError(
+                f"No run in {root!r} has a model_<it>.pt checkpoint (runs found: {runs})."
+            )
+        if with_ckpt[-1] != runs[-1]:
+            print(f"[get_load_path] Latest run {runs[-1]!r} has no checkpoint; using {with_ckpt[-1]!r}.")
+        return [os.path.join(root, r) for r in reversed(with_ckpt)]
+    if not -len(runs) <= index < len(runs):
+        raise CheckpointNotFoundError(f"Run index {index} out of range: {root!r} has {len(runs)} runs: {runs}.")
+    return [os.path.join(root, runs[index])]
 
 
 # --------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """rsl-rl's OnPolicyRunner, with the env's own state (curriculum, reward scaler) inside every checkpoint.
 
-Checkpoints are written atomically (a temporary file renamed into place).
+Checkpoints are written atomically (a temporary file renamed into place); loading one that cannot be read is a
+one-line ``CheckpointError``.
 """
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ from __future__ import annotations
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from sts_gym.utils.checkpoints import atomic_write
+from sts_gym.utils.checkpoints import atomic_write, load_checkpoint_file
 
 ENV_STATE_KEY = "env_state"
 
@@ -27,7 +28,11 @@ class StsRunner(OnPolicyRunner):
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None):
-        infos = super().load(path, load_cfg, strict, map_location)
+        """rsl-rl's load, after checking the file can be read; restores the env state."""
+        loaded = load_checkpoint_file(path, map_location)
+        if self.alg.load(loaded, load_cfg, strict):
+            self.current_learning_iteration = loaded["iter"]
+        infos = loaded.get("infos")
         state = (infos or {}).get(ENV_STATE_KEY)
         if state is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(state)

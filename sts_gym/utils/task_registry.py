@@ -12,6 +12,7 @@ import importlib
 import inspect
 import json
 import os
+import shutil
 from collections.abc import Mapping
 from datetime import datetime
 from pathlib import Path
@@ -218,7 +219,8 @@ class TaskRegistry:
         ``env_cfg.json``, ``train_cfg.json``, ``rsl_rl_cfg.json`` and ``args.json`` there.
         The runner class is ``train_cfg.runner_class_name`` (default rsl-rl's
         ``OnPolicyRunner``). With ``train_cfg.runner.resume``, the checkpoint from
-        ``get_load_path(<log_root>/<experiment_name>, load_run, checkpoint)`` is loaded.
+        ``get_load_path(<log_root>/<experiment_name>, load_run, checkpoint)`` is loaded; if that (or anything
+        else) fails, the new run folder is removed again.
         """
         args = get_args([]) if args is None else args
         if train_cfg is None:
@@ -255,21 +257,23 @@ class TaskRegistry:
         log_dir = None
         if log_root is not None and info.is_main:
             log_dir = make_log_dir(log_root, runner_cfg.experiment_name, getattr(runner_cfg, "run_name", "") or "")
-
-        runner_class = resolve_runner_class(getattr(train_cfg, "runner_class_name", None))
-        rsl_cfg = train_cfg_to_rsl_rl(train_cfg)
-        runner = runner_class(env, rsl_cfg, log_dir=log_dir, device=device)
-        if hasattr(runner, "add_git_repo_to_log"):
-            runner.add_git_repo_to_log(STS_GYM_ROOT_DIR)
-
-        write_run_configs(
-            log_dir,
-            {"env_cfg": getattr(env, "cfg", {}), "train_cfg": train_cfg, "rsl_rl_cfg": runner.cfg, "args": args},
-            info,
-        )
-        if resume_path is not None:
-            print(f"[sts_gym] Loading model from: {resume_path}")
-            runner.load(resume_path, map_location=device)
+        try:
+            runner_class = resolve_runner_class(getattr(train_cfg, "runner_class_name", None))
+            runner = runner_class(env, train_cfg_to_rsl_rl(train_cfg), log_dir=log_dir, device=device)
+            if hasattr(runner, "add_git_repo_to_log"):
+                runner.add_git_repo_to_log(STS_GYM_ROOT_DIR)
+            write_run_configs(
+                log_dir,
+                {"env_cfg": getattr(env, "cfg", {}), "train_cfg": train_cfg, "rsl_rl_cfg": runner.cfg, "args": args},
+                info,
+            )
+            if resume_path is not None:
+                print(f"[sts_gym] Loading model from: {resume_path}")
+                runner.load(resume_path, map_location=device)
+        except BaseException:
+            if log_dir is not None:  # a run that could not start leaves no folder to be taken for the latest run
+                shutil.rmtree(log_dir, ignore_errors=True)
+            raise
         return runner, train_cfg
 
 
