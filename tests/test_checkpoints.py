@@ -10,7 +10,7 @@ import pytest
 import torch
 from test_utils import DummyEnv, EnvCfg, TrainCfg
 
-from sts_gym.utils.checkpoints import CheckpointError, atomic_write, load_checkpoint_file
+from sts_gym.utils.checkpoints import CheckpointError, atomic_write, read_checkpoint
 from sts_gym.utils.helpers import get_args, get_load_path
 from sts_gym.utils.runner import StsRunner
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
@@ -20,10 +20,16 @@ class StsTrainCfg(TrainCfg):
     runner_class_name = "sts_gym.utils.runner:StsRunner"
 
 
+class WiderObsCfg(EnvCfg):
+    class env(EnvCfg.env):
+        num_observations = 6
+
+
 @pytest.fixture
 def registry() -> TaskRegistry:
     reg = TaskRegistry()
     reg.register("dummy", DummyEnv, EnvCfg(), StsTrainCfg())
+    reg.register("dummy_wider", DummyEnv, WiderObsCfg(), StsTrainCfg())
     return reg
 
 
@@ -141,7 +147,7 @@ def test_a_torn_checkpoint_asked_for_is_a_one_line_error_naming_it(trained, tmp_
         get_load_path(str(tmp_path / "dummy"), checkpoint=it)
     assert "\n" not in str(e.value)
     with pytest.raises(CheckpointError, match=rf"^checkpoint {path} {fault}"):
-        load_checkpoint_file(path)
+        read_checkpoint(path)
 
 
 def test_a_failed_resume_creates_no_run_folder(trained, registry, tmp_path):
@@ -149,4 +155,17 @@ def test_a_failed_resume_creates_no_run_folder(trained, registry, tmp_path):
     runs = _runs(tmp_path)
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
         _runner(registry, tmp_path, "--resume", "--checkpoint", "10")
+    with pytest.raises(CheckpointError, match=r"does not fit the task: actor observation size 5 vs the task's 6$"):
+        _runner(registry, tmp_path, "--resume", "--checkpoint", "2", task="dummy_wider")
     assert _runs(tmp_path) == runs
+
+
+def test_nan_weights_are_an_error_naming_the_file_and_tensor(trained):
+    path = os.path.join(trained.logger.log_dir, "model_2.pt")
+    state = torch.load(path, weights_only=False)
+    state["actor_state_dict"]["mlp.0.weight"][0, 0] = float("nan")
+    state["critic_state_dict"]["mlp.0.bias"][1] = float("inf")
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match=rf"^checkpoint {path} has NaN/inf weights \(actor mlp.0.weight, "
+                                              r"critic mlp.0.bias\)"):
+        trained.load(path)

@@ -217,9 +217,12 @@ def test_mujoco_c_sim_has_the_batched_sim_interface():
 
 
 # ------------------------------------------------------------------------------------------ bad input
-def test_missing_checkpoint_names_the_folder_searched(tmp_path):
-    with pytest.raises(SystemExit, match=str(tmp_path / "g1_sts")):
+def test_missing_checkpoint_names_the_folder_searched(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
         evaluate_main([*SMALL, "--logdir", str(tmp_path), "--load_run", "-1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(tmp_path / "g1_sts") in err
 
 
 @pytest.mark.parametrize(

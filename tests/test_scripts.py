@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +14,8 @@ import torch
 import sts_gym.envs  # noqa: F401
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
-from sts_gym.utils.helpers import get_args, get_load_path
+from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.utils.helpers import STS_GYM_ROOT_DIR, get_args, get_load_path
 from sts_gym.utils.task_registry import task_registry
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -147,3 +150,66 @@ def test_benchmark_stage_profile_times_every_stage_and_restores_the_env():
     stages = stage_profile(env, torch.zeros(2, 29), steps=2)
     assert set(stages) == set(STAGES) and all(v > 0 for v in stages.values())
     assert "step" not in vars(env.sim) and "compute_reward" not in vars(env)
+
+
+# --------------------------------------------------------------------------------------
+# Damaged checkpoints given to the scripts
+# --------------------------------------------------------------------------------------
+
+
+def _script(name: str, *argv: str) -> list[str]:
+    """Command line of ``python -m sts_gym.scripts.<name>`` on this checkout."""
+    return [sys.executable, "-m", f"sts_gym.scripts.{name}", *argv]
+
+
+SCRIPT_ENV = {**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR, "PYTHONUNBUFFERED": "1"}
+
+
+def _damaged_copy(trained: Path, logdir: Path, damage: str) -> Path:
+    """The trained checkpoint, damaged, as run ``damaged`` checkpoint 5 under ``logdir``."""
+    run = logdir / "g1_sts" / "2026-01-01_00-00-00_damaged"
+    run.mkdir(parents=True)
+    path = run / "model_5.pt"
+    source = Path(get_load_path(str(trained / "g1_sts")))
+    if damage == "truncated":
+        data = source.read_bytes()
+        path.write_bytes(data[: len(data) // 3])
+    elif damage == "empty":
+        path.write_bytes(b"")
+    else:
+        state = torch.load(source, weights_only=False)
+        actor = state["actor_state_dict"]
+        if damage == "nan":
+            actor["mlp.0.weight"][3, 4] = float("nan")
+        else:  # a policy of another task: 50 observations instead of 97
+            for name in ("obs_normalizer._mean", "obs_normalizer._var", "obs_normalizer._std", "mlp.0.weight"):
+                actor[name] = actor[name][..., :50].clone()
+        torch.save(state, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    "damage, fault",
+    [("truncated", "is corrupt or truncated"), ("empty", "is empty (0 bytes)"), ("nan", "has NaN/inf weights")],
+)
+def test_play_names_a_damaged_checkpoint_in_one_line(trained, tmp_path, damage, fault):
+    path = _damaged_copy(trained, tmp_path, damage)
+    proc = subprocess.run(
+        _script("play", "--task=g1_sts", "--device", "cpu", "--no-video", "--logdir", str(tmp_path), "--load_run",
+                path.parent.name, "--checkpoint", "5"),
+        capture_output=True, text=True, env=SCRIPT_ENV, cwd=STS_GYM_ROOT_DIR, timeout=900,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"error: checkpoint {path} {fault}")
+
+
+@pytest.mark.parametrize("damage, fault", [("nan", "has NaN/inf weights (actor mlp.0.weight)"),
+                                           ("other_task", "does not fit the task: actor observation size 50 "
+                                                          "vs the task's 97")])
+def test_evaluate_names_a_checkpoint_it_cannot_use_in_one_line(trained, tmp_path, capsys, damage, fault):
+    path = _damaged_copy(trained, tmp_path, damage)
+    with pytest.raises(SystemExit) as e:
+        evaluate_main(["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "2", "--logdir", str(tmp_path),
+                       "--load_run", "-1"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(f"error: checkpoint {path} {fault}")

@@ -31,7 +31,7 @@ from sts_gym.eval.evaluator import (  # noqa: E402
     evaluate,
     write_result,
 )
-from sts_gym.utils.helpers import add_common_args  # noqa: E402
+from sts_gym.utils.helpers import add_common_args, exit_on_checkpoint_error  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
@@ -71,26 +71,24 @@ def main(argv: list[str] | None = None) -> dict:
     if args.task not in task_registry.task_names:
         raise SystemExit(f"error: unknown --task {args.task!r}; registered: {task_registry.task_names}")
     _, train_cfg = task_registry.get_cfgs(args.task)
-    try:
-        ckpt = resolve_checkpoint(args, train_cfg)
-    except FileNotFoundError as e:
-        raise SystemExit(f"error: no checkpoint to evaluate: {e}") from None
     resets = args.resets or default_resets(args.device)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
-    print(f"[evaluate] checkpoint: {ckpt}")
-    result = evaluate(
-        ckpt,
-        task=args.task,
-        lanes=args.lanes,
-        resets=resets,
-        seat_heights=args.seat_heights,
-        protocol=Protocol(steps=args.steps),
-        backend=args.backend,
-        device=args.device,
-        seed=seed,
-        trace="lanes" if args.figures else "none",
-        logdir=args.logdir,
-    )
+    with exit_on_checkpoint_error():
+        ckpt = resolve_checkpoint(args, train_cfg)
+        print(f"[evaluate] checkpoint: {ckpt}")
+        result = evaluate(
+            ckpt,
+            task=args.task,
+            lanes=args.lanes,
+            resets=resets,
+            seat_heights=args.seat_heights,
+            protocol=Protocol(steps=args.steps),
+            backend=args.backend,
+            device=args.device,
+            seed=seed,
+            trace="lanes" if args.figures else "none",
+            logdir=args.logdir,
+        )
     out = Path(args.out) if args.out else ckpt.parent / "evaluation"
     stem = output_stem(args)
     files: dict = {}

@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import IO, Any
 
 import torch
@@ -76,4 +76,51 @@ def checkpoint_problem(path: str | os.PathLike) -> str | None:
         load_checkpoint_file(path, map_location="cpu")
     except CheckpointError as e:
         return str(e)
+    return None
+
+
+def non_finite_tensors(loaded: Mapping[str, Any]) -> list[str]:
+    """``"<network> <tensor>"`` for every network tensor of a checkpoint holding NaN or inf."""
+    bad = []
+    for key in NETWORK_KEYS:
+        for name, tensor in (loaded.get(key) or {}).items():
+            if torch.is_tensor(tensor) and tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                bad.append(f"{key.removesuffix('_state_dict')} {name}")
+    return bad
+
+
+def read_checkpoint(path: str | os.PathLike, map_location: str | None = None) -> dict[str, Any]:
+    """A readable rsl-rl checkpoint with finite weights, else ``CheckpointError`` naming the file and the fault."""
+    loaded = load_checkpoint_file(path, map_location)
+    bad = non_finite_tensors(loaded)
+    if bad:
+        shown = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+        raise CheckpointError(
+            f"checkpoint {os.fspath(path)} has NaN/inf weights ({shown}): training had diverged; "
+            "pick an earlier one with --checkpoint"
+        )
+    return loaded
+
+
+def state_mismatch(
+    saved: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor], sizes: Mapping[str, int | None]
+) -> str | None:
+    """How a saved network state differs from the model built for the task, or ``None`` if it fits.
+
+    ``sizes`` names the task's sizes (``{"observation": 97, "action": 29}``): a shape that differs where the
+    model has one of them is reported as that size, e.g. ``observation size 50 vs the task's 97``.
+    """
+    missing, unexpected = sorted(expected.keys() - saved.keys()), sorted(saved.keys() - expected.keys())
+    if missing or unexpected:
+        return f"a different network (missing {missing[:3]}, unexpected {unexpected[:3]})"
+    for name, tensor in expected.items():
+        got, want = tuple(saved[name].shape), tuple(tensor.shape)
+        if got == want:
+            continue
+        if len(got) == len(want):
+            for g, w in zip(got, want):
+                named = [what for what, size in sizes.items() if g != w and w == size]
+                if named:
+                    return f"{named[0]} size {g} vs the task's {w}"
+        return f"{name} has shape {got} vs the task's {want}"
     return None

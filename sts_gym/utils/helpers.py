@@ -7,15 +7,18 @@ import inspect
 import os
 import random
 import re
+import sys
 import types
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from sts_gym.utils.checkpoints import CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.checkpoints import CheckpointError, CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
 
 STS_GYM_ROOT_DIR: str = str(Path(__file__).resolve().parents[2])
 """Repository root (the folder holding ``sts_gym/``, ``logs/``, ``resources/``)."""
@@ -355,6 +358,20 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--ablation", type=str, default=None, help="Name of an ablation variant to apply.")
     g.add_argument("--logdir", type=str, default=DEFAULT_LOG_ROOT, help="Root folder for experiment logs.")
     return parser
+
+
+USER_ERROR_EXIT_CODE = 2
+"""Exit code of a script for a mistake in what it was asked (argparse's too)."""
+
+
+@contextmanager
+def exit_on_checkpoint_error() -> Iterator[None]:
+    """In a script's entry point: a ``CheckpointError`` becomes ``error: <one line>`` on stderr and exit code 2."""
+    try:
+        yield
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(USER_ERROR_EXIT_CODE) from None
 
 
 def get_args(argv: list[str] | None = None, description: str = "sts_gym") -> argparse.Namespace:

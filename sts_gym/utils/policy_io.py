@@ -6,6 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
+from sts_gym.utils.checkpoints import CheckpointNotFoundError, read_checkpoint
 from sts_gym.utils.helpers import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path
 
 SHIPPED_POLICIES = Path(STS_GYM_ROOT_DIR) / "resources" / "policies"
@@ -18,20 +19,24 @@ def shipped_checkpoint(task: str) -> Path:
 def resolve_checkpoint(args: argparse.Namespace, train_cfg) -> Path:
     """The checkpoint named by --load_run/--checkpoint, else the shipped policy, else the latest local run.
 
-    Raises FileNotFoundError naming every folder searched.
+    Raises CheckpointNotFoundError (a FileNotFoundError) naming every folder searched, and CheckpointError
+    naming the file if it cannot be read or holds NaN/inf weights.
     """
     experiment = args.experiment_name or train_cfg.runner.experiment_name
     experiment_dir = os.path.join(args.logdir or DEFAULT_LOG_ROOT, experiment)
     explicit = args.load_run is not None or args.checkpoint is not None
     shipped = shipped_checkpoint(args.task)
     if not explicit and shipped.is_file():
-        return shipped
-    try:
-        return Path(get_load_path(experiment_dir, args.load_run if args.load_run is not None else -1,
-                                  args.checkpoint if args.checkpoint is not None else -1))
-    except FileNotFoundError as e:
-        where = "" if explicit else f" There is no shipped policy either ({shipped})."
-        raise FileNotFoundError(f"{e}{where}") from None
+        checkpoint = shipped
+    else:
+        try:
+            checkpoint = Path(get_load_path(experiment_dir, args.load_run if args.load_run is not None else -1,
+                                            args.checkpoint if args.checkpoint is not None else -1))
+        except CheckpointNotFoundError as e:
+            where = "" if explicit else f" There is no shipped policy either ({shipped})."
+            raise CheckpointNotFoundError(f"{e}{where}") from None
+    read_checkpoint(checkpoint, map_location="cpu")  # fail here, before an env is built for it
+    return checkpoint
 
 
 def export_policy(runner, folder: Path) -> list[Path]:
