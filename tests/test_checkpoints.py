@@ -1,4 +1,4 @@
-"""Checkpoints on the dummy task: atomic writes, torn files skipped, one-line errors."""
+"""Checkpoints on the dummy task: atomic writes, torn files skipped, one-line errors, resume."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from test_utils import DummyEnv, EnvCfg, TrainCfg
 
 from sts_gym.utils.checkpoints import CheckpointError, atomic_write, read_checkpoint
 from sts_gym.utils.helpers import get_args, get_load_path
-from sts_gym.utils.runner import StsRunner
+from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 
 
@@ -169,3 +169,22 @@ def test_nan_weights_are_an_error_naming_the_file_and_tensor(trained):
     with pytest.raises(CheckpointError, match=rf"^checkpoint {path} has NaN/inf weights \(actor mlp.0.weight, "
                                               r"critic mlp.0.bias\)"):
         trained.load(path)
+
+
+# --------------------------------------------------------------------------------------
+# Resume: learning rate and iteration
+# --------------------------------------------------------------------------------------
+
+
+def test_resume_continues_the_learning_rate_and_the_iteration(trained, registry, tmp_path):
+    lr = trained.alg.learning_rate
+    assert lr != StsTrainCfg.algorithm.learning_rate  # the adaptive schedule moved it
+    saved = torch.load(os.path.join(trained.logger.log_dir, "model_2.pt"), weights_only=False)
+    assert saved[LEARNING_RATE_KEY] == lr and saved["iter"] == 2
+
+    resumed = _runner(registry, tmp_path, "--resume", "--run_name", "second")
+    assert resumed.alg.learning_rate == lr
+    assert [g["lr"] for g in resumed.alg.optimizer.param_groups] == [lr]
+    assert resumed.current_learning_iteration == 2
+    resumed.learn(2)  # iterations 3 and 4, not 2 again
+    assert sorted(f for f in os.listdir(resumed.logger.log_dir) if f.endswith(".pt")) == ["model_3.pt", "model_4.pt"]

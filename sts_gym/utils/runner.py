@@ -1,6 +1,7 @@
 """rsl-rl's OnPolicyRunner, with the env's own state (curriculum, reward scaler) inside every checkpoint.
 
-Checkpoints are written atomically (a temporary file renamed into place); loading one that cannot be read,
+Checkpoints are written atomically (a temporary file renamed into place) and also hold the adaptive learning
+rate; a resumed run goes on with the iteration after the saved one; loading a checkpoint that cannot be read,
 holds NaN/inf weights or does not fit the task is a one-line ``CheckpointError``.
 """
 
@@ -12,16 +13,27 @@ from rsl_rl.runners import OnPolicyRunner
 from sts_gym.utils.checkpoints import NETWORK_KEYS, CheckpointError, atomic_write, read_checkpoint, state_mismatch
 
 ENV_STATE_KEY = "env_state"
+LEARNING_RATE_KEY = "learning_rate"
 
 
 class StsRunner(OnPolicyRunner):
+    _last_completed_iteration: int | None = None
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        """rsl-rl's loop, from the iteration after the last one completed (loaded or learnt)."""
+        if self._last_completed_iteration is not None:  # rsl-rl would run the loaded iteration again
+            self.current_learning_iteration = self._last_completed_iteration + 1
+        super().learn(num_learning_iterations, init_at_random_ep_len)
+        self._last_completed_iteration = self.current_learning_iteration
+
     def save(self, path: str, infos: dict | None = None) -> None:
-        """rsl-rl's checkpoint plus the env state, written atomically."""
+        """rsl-rl's checkpoint plus the env state and the learning rate, written atomically."""
         infos = dict(infos or {})
         if hasattr(self.env, "state_dict"):
             infos[ENV_STATE_KEY] = self.env.state_dict()
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
+        saved[LEARNING_RATE_KEY] = self.alg.learning_rate
         saved["infos"] = infos
         with atomic_write(path) as f:
             torch.save(saved, f)
@@ -33,7 +45,11 @@ class StsRunner(OnPolicyRunner):
         if strict:
             self._check_fits(path, loaded)
         if self.alg.load(loaded, load_cfg, strict):
-            self.current_learning_iteration = loaded["iter"]
+            self.current_learning_iteration = self._last_completed_iteration = loaded["iter"]
+        if LEARNING_RATE_KEY in loaded and (load_cfg is None or load_cfg.get("optimizer")):
+            self.alg.learning_rate = loaded[LEARNING_RATE_KEY]
+            for group in self.alg.optimizer.param_groups:
+                group["lr"] = self.alg.learning_rate
         infos = loaded.get("infos")
         state = (infos or {}).get(ENV_STATE_KEY)
         if state is not None and hasattr(self.env, "load_state_dict"):
