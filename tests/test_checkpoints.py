@@ -1,4 +1,4 @@
-"""Checkpoints on the dummy task: atomic writes, torn files skipped, one-line errors, resume."""
+"""Checkpoints on the dummy task: atomic writes, torn files skipped, one-line errors, resume, time limit."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from test_utils import DummyEnv, EnvCfg, TrainCfg
 
 from sts_gym.utils.checkpoints import CheckpointError, atomic_write, read_checkpoint
 from sts_gym.utils.helpers import get_args, get_load_path
-from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner
+from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner, TimeBudget
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 
 
@@ -188,3 +188,41 @@ def test_resume_continues_the_learning_rate_and_the_iteration(trained, registry,
     assert resumed.current_learning_iteration == 2
     resumed.learn(2)  # iterations 3 and 4, not 2 again
     assert sorted(f for f in os.listdir(resumed.logger.log_dir) if f.endswith(".pt")) == ["model_3.pt", "model_4.pt"]
+
+
+# --------------------------------------------------------------------------------------
+# Wall-clock limit
+# --------------------------------------------------------------------------------------
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_time_budget_stops_when_the_next_iteration_would_not_fit():
+    clock = FakeClock()
+    budget = TimeBudget(35.0, clock)
+    fits = []
+    for _ in range(3):
+        clock.now += 10.0  # iterations of 10 s: ends at 10, 20, 30; a fourth would end at 40 > 35
+        fits.append(budget.next_iteration_fits())
+    assert fits == [True, True, False]
+
+
+def test_max_minutes_stops_training_and_saves_a_final_checkpoint(registry, tmp_path, capsys):
+    class Limited(StsTrainCfg):
+        class runner(StsTrainCfg.runner):
+            save_interval = 100
+            max_minutes = 1e-9  # less than any iteration: stop after the first
+
+    registry.register("dummy", DummyEnv, EnvCfg(), Limited(), overwrite=True)
+    runner = _runner(registry, tmp_path)
+    runner.learn(50)
+    assert runner.current_learning_iteration == 0 and runner.stop_signal is None
+    assert sorted(f for f in os.listdir(runner.logger.log_dir) if f.endswith(".pt")) == ["model_0.pt"]
+    out = capsys.readouterr().out
+    assert "max_minutes=1e-09 reached (the next iteration would end past it): stopped after iteration 0" in out

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -15,7 +17,7 @@ import sts_gym.envs  # noqa: F401
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
-from sts_gym.utils.helpers import STS_GYM_ROOT_DIR, get_args, get_load_path
+from sts_gym.utils.helpers import STS_GYM_ROOT_DIR, get_args, get_load_path, list_checkpoints, update_cfg_from_args
 from sts_gym.utils.task_registry import task_registry
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -153,7 +155,7 @@ def test_benchmark_stage_profile_times_every_stage_and_restores_the_env():
 
 
 # --------------------------------------------------------------------------------------
-# Damaged checkpoints given to the scripts
+# train.py flags, signals, and damaged checkpoints given to the scripts
 # --------------------------------------------------------------------------------------
 
 
@@ -163,6 +165,56 @@ def _script(name: str, *argv: str) -> list[str]:
 
 
 SCRIPT_ENV = {**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR, "PYTHONUNBUFFERED": "1"}
+
+
+def test_train_flags_max_minutes_and_save_interval_reach_the_runner_config():
+    args = train_script.parse_args(["--max_minutes", "0.5", "--save_interval", "3"])
+    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    update_cfg_from_args(None, train_cfg, args)
+    assert train_cfg.runner.max_minutes == 0.5 and train_cfg.runner.save_interval == 3
+
+
+@pytest.mark.parametrize("flag", [["--load_run", "-1"], ["--checkpoint", "50"]])
+def test_train_load_run_or_checkpoint_without_resume_says_to_add_resume(flag, capsys):
+    with pytest.raises(SystemExit) as e:
+        train_script.parse_args(flag)
+    assert e.value.code == 2 and "add --resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [["--max_minutes", "0"], ["--max_minutes", "nan"], ["--save_interval", "0"]])
+def test_train_rejects_impossible_limits(flag, capsys):
+    with pytest.raises(SystemExit) as e:
+        train_script.parse_args(flag)
+    assert e.value.code == 2 and "must be a positive" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_during_training_saves_a_checkpoint_and_exits_cleanly(tmp_path, sig):
+    out, err = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+    cmd = _script("train", "--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--headless", "--max_iterations",
+                  "100000", "--save_interval", "1", "--logdir", str(tmp_path / "logs"))
+    with open(out, "w") as stdout, open(err, "w") as stderr:
+        proc = subprocess.Popen(cmd, stdout=stdout, stderr=stderr, env=SCRIPT_ENV, cwd=STS_GYM_ROOT_DIR)
+        try:
+            give_up = time.monotonic() + 900  # a guard against a hang, not a timing check
+            while not list((tmp_path / "logs" / "g1_sts").glob("*/model_0.pt")):
+                assert proc.poll() is None, err.read_text()
+                assert time.monotonic() < give_up, "no first checkpoint"
+                time.sleep(0.2)
+            proc.send_signal(sig)
+            returncode = proc.wait(timeout=900)
+        finally:
+            proc.kill()
+    assert returncode == 128 + sig, err.read_text()
+    assert "Traceback" not in err.read_text()
+    lines = [line for line in out.read_text().splitlines() if "received" in line]
+    assert len(lines) == 1 and lines[0].startswith(f"[sts_gym] {sig.name} received: stopped after iteration ")
+    run = next((tmp_path / "logs" / "g1_sts").iterdir())
+    last = list_checkpoints(str(run))[-1]
+    assert lines[0].endswith(f"iteration {last}, saved {run / f'model_{last}.pt'}")
+    state = torch.load(run / f"model_{last}.pt", weights_only=False)
+    assert state["iter"] == last and "curriculum" in state["infos"]["env_state"]
+    assert not [f for f in os.listdir(run) if f.endswith(".tmp")]
 
 
 def _damaged_copy(trained: Path, logdir: Path, damage: str) -> Path:

@@ -300,6 +300,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {value}")
+    return value
+
+
 def _seed_int(text: str) -> int:
     try:
         value = int(text)
@@ -360,6 +370,21 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def add_training_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add train.py's own flags (``--max_minutes``, ``--save_interval``) to ``parser``; returns it."""
+    g = parser.add_argument_group("training")
+    g.add_argument(
+        "--max_minutes", type=_positive_float, default=None,
+        help="Wall-clock limit of the training loop: after an iteration, stop (saving a checkpoint) if the next "
+             "one would end past it. Counted from the first iteration.",
+    )
+    g.add_argument(
+        "--save_interval", type=_positive_int, default=None,
+        help="Save a checkpoint every N iterations (overrides config).",
+    )
+    return parser
+
+
 USER_ERROR_EXIT_CODE = 2
 """Exit code of a script for a mistake in what it was asked (argparse's too)."""
 
@@ -385,14 +410,17 @@ def get_args(argv: list[str] | None = None, description: str = "sts_gym") -> arg
 # Config overrides and rsl-rl conversion
 # --------------------------------------------------------------------------------------
 
-_RUNNER_ARG_FIELDS = ("max_iterations", "experiment_name", "run_name", "load_run", "checkpoint")
+_RUNNER_ARG_FIELDS = (
+    "max_iterations", "experiment_name", "run_name", "load_run", "checkpoint", "save_interval", "max_minutes",
+)
 
 
 def update_cfg_from_args(env_cfg: Any | None, train_cfg: Any | None, args: argparse.Namespace | None) -> tuple:
     """Apply command-line overrides that were given (not ``None``) to the configs, in place.
 
     ``env_cfg.env.num_envs``, ``env_cfg.seed``, ``train_cfg.seed`` and
-    ``train_cfg.runner.{max_iterations, resume, experiment_name, run_name, load_run, checkpoint}``.
+    ``train_cfg.runner.{max_iterations, resume, experiment_name, run_name, load_run, checkpoint, save_interval,
+    max_minutes}``.
     Either config may be ``None``. Returns ``(env_cfg, train_cfg)``.
     """
     if args is None:

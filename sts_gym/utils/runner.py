@@ -2,10 +2,18 @@
 
 Checkpoints are written atomically (a temporary file renamed into place) and also hold the adaptive learning
 rate; a resumed run goes on with the iteration after the saved one; loading a checkpoint that cannot be read,
-holds NaN/inf weights or does not fit the task is a one-line ``CheckpointError``.
+holds NaN/inf weights or does not fit the task is a one-line ``CheckpointError``. Training stops at the end of
+an iteration, saving a checkpoint, on SIGINT/SIGTERM or before ``cfg["max_minutes"]`` runs out.
 """
 
 from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -14,17 +22,117 @@ from sts_gym.utils.checkpoints import NETWORK_KEYS, CheckpointError, atomic_writ
 
 ENV_STATE_KEY = "env_state"
 LEARNING_RATE_KEY = "learning_rate"
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class TimeBudget:
+    """A wall-clock budget for a loop of iterations that take about the same time."""
+
+    def __init__(self, seconds: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self._iteration_start = clock()
+        self.deadline = self._iteration_start + seconds
+
+    def next_iteration_fits(self) -> bool:
+        """Call at the end of every iteration: whether one more, as long as this one, ends within the budget."""
+        now = self.clock()
+        last_iteration = now - self._iteration_start
+        self._iteration_start = now
+        return now + last_iteration <= self.deadline
+
+
+class _StopTraining(Exception):
+    """Raised at the end of an iteration to leave rsl-rl's learn loop; the message says why."""
+
+
+@contextmanager
+def _signals_recorded() -> Iterator[list[int]]:
+    """Within the block SIGINT/SIGTERM are only recorded, in the list yielded.
+
+    The first one puts the previous handlers back, so a second one acts at once (Ctrl-C twice: abort, no save).
+    """
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield received
+        return
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    def record(signum: int, _frame: object) -> None:
+        received.append(signum)
+        restore()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, record)
+    try:
+        yield received
+    finally:
+        restore()
 
 
 class StsRunner(OnPolicyRunner):
+    stop_signal: int | None = None
+    """The signal that stopped the last ``learn()`` early, else ``None``."""
+
     _last_completed_iteration: int | None = None
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        """rsl-rl's loop, from the iteration after the last one completed (loaded or learnt)."""
+        """rsl-rl's loop, stopped early at the end of an iteration by SIGINT/SIGTERM or ``cfg["max_minutes"]``."""
         if self._last_completed_iteration is not None:  # rsl-rl would run the loaded iteration again
             self.current_learning_iteration = self._last_completed_iteration + 1
-        super().learn(num_learning_iterations, init_at_random_ep_len)
-        self._last_completed_iteration = self.current_learning_iteration
+        max_minutes = self.cfg.get("max_minutes")
+        budget = TimeBudget(60.0 * max_minutes) if max_minutes else None
+        self.stop_signal = None
+        with _signals_recorded() as received:
+            log_iteration = self.logger.log
+
+            # rsl-rl's loop has no per-iteration hook; logger.log runs once at the end of every iteration, after
+            # current_learning_iteration is set and before the interval save (done below instead on a stop).
+            def log_then_check_for_stop(**kwargs) -> None:
+                log_iteration(**kwargs)
+                self._last_completed_iteration = kwargs["it"]
+                if kwargs["it"] + 1 < kwargs["total_it"]:
+                    reason = self._stop_reason(received, budget)
+                    if reason is not None:
+                        raise _StopTraining(reason)
+
+            self.logger.log = log_then_check_for_stop
+            try:
+                super().learn(num_learning_iterations, init_at_random_ep_len)
+            except _StopTraining as stop:
+                path = self._save_final_checkpoint()
+                saved = f"saved {path}" if path else "no log folder, nothing saved"
+                print(f"[sts_gym] {stop}: stopped after iteration {self.current_learning_iteration}, {saved}",
+                      flush=True)
+            finally:
+                del self.logger.log  # back to Logger.log
+
+    def _stop_reason(self, received: list[int], budget: TimeBudget | None) -> str | None:
+        """Why to stop now, or ``None``; under torchrun all ranks agree, so they leave the loop together."""
+        out_of_time = budget is not None and not budget.next_iteration_fits()
+        signum = received[0] if received else 0
+        if self.is_distributed:
+            flags = torch.tensor([signum, int(out_of_time)], device=self.device)
+            torch.distributed.all_reduce(flags, op=torch.distributed.ReduceOp.MAX)
+            signum, out_of_time = int(flags[0]), bool(flags[1])
+        if signum:
+            self.stop_signal = signum
+            return f"{signal.Signals(signum).name} received"
+        if out_of_time:
+            return f"max_minutes={self.cfg['max_minutes']:g} reached (the next iteration would end past it)"
+        return None
+
+    def _save_final_checkpoint(self) -> str | None:
+        """The end of rsl-rl's learn(): the last checkpoint, then the log writer closed."""
+        if self.logger.writer is None:
+            return None
+        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
+        self.save(path)
+        self.logger.stop_logging_writer()
+        return path
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint plus the env state and the learning rate, written atomically."""
