@@ -260,8 +260,68 @@ def test_assist_force_is_applied_to_the_pelvis(env):
     env.set_evaluation_mode()
     env.step(torch.zeros(N, 29))
     assert (env.sim.xfrc_applied[:, env.root_body, 2] == 0).all()
+    torch.testing.assert_close(env.beta_max, torch.full((N,), 0.6))  # the final curriculum level's
     env.evaluation = False
-    env.curriculum.f_max = 200.0
+    env.curriculum.unfreeze()
+    assert (env.curriculum.f_max == 200.0).all()
+
+
+def test_assist_ramps_out_once_standing_is_reached(env):
+    env.reset()
+    assert (env.assist_scale == 1).all()
+    seated = env.sim.qpos.clone()
+    ramp = env.assist_ramp_steps
+    assert ramp == 50  # 1 s at 50 Hz
+    set_state(env, standing_qpos(env))  # first standing at episode step 0
+    for t in (0, ramp // 2, ramp, ramp + 10):
+        env.episode_length_buf.fill_(t)
+        env.compute_derived()
+        torch.testing.assert_close(env.assist_scale, torch.full((N,), max(1.0 - t / ramp, 0.0)))
+    set_state(env, seated)  # sitting back down does not bring the assist back
+    assert (env.assist_scale == 0).all() and (env.assist_force == 0).all()
+    env.reset_idx(torch.ones(N, dtype=torch.bool))
+    assert (env.assist_scale == 1).all()
+    torch.testing.assert_close(env.assist_force, env.curriculum.f_max)
+
+
+def test_the_gate_counts_only_episodes_that_end_unassisted(env, monkeypatch):
+    seen = []
+    monkeypatch.setattr(env.curriculum, "update", lambda done, certified=None: seen.append(certified.clone()))
+    env.assist_scale = torch.tensor([0.0, 0.5, 1.0, 0.0])
+    env.update_curriculum()
+    assert seen[0].tolist() == [True, False, False, True]
+
+
+def test_staying_seated_too_long_ends_the_episode_as_a_failure():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.termination.seated_timeout_s = 0.1  # 5 control steps
+    cfg.assist.enabled = False
+    env = make_env(cfg, n=2)
+    for step in range(1, 6):
+        _, _, done, extras = env.step(torch.zeros(2, 29))
+        assert done.all() == (step == 5)
+    assert env.seated_timeout_buf.all() and not extras["time_outs"].any()
+    cfg.termination.seated_timeout_s = None
+    env = make_env(cfg, n=2)
+    for _ in range(5):
+        _, _, done, _ = env.step(torch.zeros(2, 29))
+    assert not done.any()
+
+
+def test_survival_is_paid_only_off_the_seat(env):
+    env.reset()
+    env.sim.forward()
+    env.compute_derived()
+    k = env.reward_names.index("survival")
+    assert (env.reward_weights()[:, k] == 0).all()
+    set_state(env, standing_qpos(env))
+    assert (env.reward_weights()[:, k] == 1).all()
+
+
+def test_unitree_gains_are_a_named_variant():
+    cfg, _ = task_registry.get_cfgs("g1_sts_unitree")
+    assert cfg.control.kp[:6] == [100, 100, 100, 150, 40, 40] and cfg.control.joint_armature is None
+    assert task_registry.get_task_class("g1_sts_unitree") is task_registry.get_task_class("g1_sts")
 
 
 def test_fused_and_torch_support_hull_agree(env):

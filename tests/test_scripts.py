@@ -48,14 +48,14 @@ def test_train_writes_checkpoint_configs_and_events(trained):
     assert env_cfg["env"]["num_envs"] == 2
     state = torch.load(ckpt, weights_only=False)
     cur = state["infos"]["env_state"]["curriculum"]
-    assert cur["f_max"] == 200.0 and len(cur["window_buffer"]) == 35
+    assert cur["mode"] == "per_env" and sum(cur["level_counts"]) == 2 and cur["f_of_level"][0] == 200.0
 
 
 def test_resume_continues_the_curriculum(trained, tmp_path):
     ckpt = Path(get_load_path(str(trained / "g1_sts")))
     state = torch.load(ckpt, weights_only=False)
-    state["infos"]["env_state"]["curriculum"]["f_max"] = 70.0  # as if six gate passes had happened
-    state["infos"]["env_state"]["curriculum"]["beta_max"] = 0.88
+    levels = state["infos"]["env_state"]["curriculum"]["level_counts"]
+    state["infos"]["env_state"]["curriculum"]["level_counts"] = [0] * 7 + [2] + [0] * (len(levels) - 8)
     logdir = tmp_path / "logs"
     resumed_run = logdir / "g1_sts" / "2000-01-01_00-00-00_progress"
     resumed_run.mkdir(parents=True)
@@ -64,8 +64,11 @@ def test_resume_continues_the_curriculum(trained, tmp_path):
                      "--load_run", resumed_run.name])
     env, _ = task_registry.make_env("g1_sts", args=args)
     runner, _ = task_registry.make_alg_runner(env, name="g1_sts", args=args)
-    assert float(env.curriculum.f_max) == 70.0 and float(env.curriculum.beta_max) == pytest.approx(0.88)
-    assert env.curriculum.unlocked_lanes().tolist() == [True] * 4 + [False] * 4  # Table 1: 60 < F <= 80
+    # Both envs at level 7: F = 200 - 7 * 20 = 60 N, beta = 1 - 7 * 0.04 = 0.72, Table 1's lanes for 40 < F <= 60.
+    assert env.curriculum.level.tolist() == [7, 7]
+    assert env.curriculum.f_max.tolist() == [60.0, 60.0]
+    torch.testing.assert_close(env.beta_max, torch.full((2,), 0.72))
+    assert env.curriculum.unlocked_lanes().tolist() == [[True] * 6 + [False] * 2] * 2
     assert runner.current_learning_iteration == state["iter"]
 
 

@@ -47,7 +47,8 @@ NOTES = (
     "not over the 10 physics substeps.",
     "DoF jitter uses the seated start as q_{-1}; action jitter uses a_{-1} = 0.",
     "Means other than success/fall exclude early-terminated trials; 'overall' is the mean of the per-lane figures.",
-    "The curriculum is frozen during evaluation: beta_max stays as loaded from the checkpoint, the assist force is 0.",
+    "The curriculum is frozen during evaluation: the assist force is 0 and beta_max is the final curriculum level's "
+    "(a global-gate or earlier checkpoint: the beta_max it was trained at).",
 )
 
 
@@ -339,6 +340,7 @@ def evaluate(
     generator_workers: int = 2,
     logdir: str | None = None,
     early_exit: bool = True,
+    overrides: list[str] | None = None,
 ) -> EvalResult:
     """Evaluate one checkpoint with the paper's protocol in a freshly built env (num_envs = lanes x resets).
 
@@ -350,9 +352,10 @@ def evaluate(
         backend: "warp" (MuJoCo Warp) or "mujoco" (MuJoCo's C simulator, `MujocoCSim`).
         trace: "none", "lanes" (full time series of the first trial of each lane, for figures) or "all".
         early_exit: stop stepping once every trial has ended (False: always run `protocol.steps`, for timing).
+        overrides: `--set KEY=VALUE` config overrides (e.g. the joint friction a checkpoint was trained with).
     """
     import sts_gym.envs  # noqa: F401  (registers the tasks)
-    from sts_gym.utils.helpers import get_args, random_seed, resolve_device
+    from sts_gym.utils.helpers import apply_overrides, get_args, random_seed, resolve_device
     from sts_gym.utils.runner import ENV_STATE_KEY
     from sts_gym.utils.task_registry import task_registry
 
@@ -372,6 +375,7 @@ def evaluate(
     seed = random_seed() if seed == -1 else int(seed)  # one seed for the env, the pose draw and the generator
 
     env_cfg, train_cfg = task_registry.get_cfgs(task)
+    apply_overrides(env_cfg, train_cfg, overrides or [])
     env_cfg.sim.backend = backend
     env_cfg.noise.add_noise = False
     env_cfg.env.episode_length_s = protocol.steps * env_cfg.sim.dt * env_cfg.sim.substeps
@@ -399,7 +403,7 @@ def evaluate(
     env, env_cfg = task_registry.make_env(task, args=args, env_cfg=env_cfg)
     runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
     infos = runner.load(str(checkpoint), map_location=env.device) or {}
-    beta_max, f_max_saved = float(env.curriculum.beta_max), float(env.curriculum.f_max)
+    beta_max, f_max_saved = env.curriculum.eval_beta_max(), float(env.curriculum.f_max.mean())
     policy = runner.get_inference_policy(env.device)
 
     lane = torch.arange(num_lanes, device=env.device).repeat_interleave(resets)
@@ -441,12 +445,13 @@ def evaluate(
             "final_window_steps": acc.final_steps,
             "energy_window_steps": acc.energy_steps,
             "deterministic_policy": True,
-            "assist_force_N": float(env.curriculum.f_max),
+            "assist_force_N": float(env.assist_force.abs().max()),
             "observation_noise": bool(env.cfg.noise.add_noise),
             "beta_max": beta_max,
             "f_max_in_checkpoint": f_max_saved,
             "curriculum_state_in_checkpoint": env_state,
             "seat_heights_generated": None if seat_heights is None else [float(h) for h in seat_heights],
+            "config_overrides": list(overrides or []),
         },
         "steps_run": acc.t,
         "wall_time_s": {
@@ -456,7 +461,7 @@ def evaluate(
         },
         "buffer_usage": env.sim.buffer_usage(),
         "notes": list(NOTES) + ([] if env_state else [
-            "The checkpoint holds no curriculum state: beta_max is the config's initial value."
+            "The checkpoint holds no curriculum state: beta_max is this config's final curriculum level's."
         ]),
     }
     result = EvalResult(

@@ -1,11 +1,22 @@
-"""Coupled assist-force / action-bound / chair-lane curriculum (paper Sec. 2.2, Table 1).
+"""Assist / action-bound / chair-lane curriculum as levels (paper Sec. 2.2 and Table 1, made to hold at scale).
 
-Per-step call order in the env (all on device, no host sync)::
+Level k sets the assist force F(k) = max(F_init - k F_step, F_min), the action bound beta(k) = max(beta_init -
+k beta_step, beta_min), and the chairs of Table 1's row for F(k). Two ways to move between levels:
+
+- ``mode = "per_env"`` (default; legged_gym's terrain-curriculum pattern): every env has its own level. An episode
+  that passes the gate moves its env one level up, a fall or a finish below the gate one level down. The decision
+  rests on every finished episode, so its sample grows with the population, and it goes back by itself when
+  success collapses.
+- ``mode = "global"``: the paper's gate, one level for all envs. The window of finished episodes grows with the
+  population (``max(window, global_window_per_env * num_envs)``), only episodes begun at the current level count,
+  a pass rate >= ``pass_fraction`` moves one level up and a rate <= ``fall_back_fraction`` one level down.
+
+Per-step call order in the env (all on the device, no host sync)::
 
     cur.record_head_height(head_h)          # every step, after physics
-    cur.update(done)                        # after termination/time-out flags are known
+    cur.update(done, certified)             # once termination / time-out flags are known
     cur.reset_envs(done)                    # when the done envs are reset
-    lanes = cur.sample_lanes(done, current=lanes)
+    lanes = cur.sample_lanes(num_envs)      # chairs for the reset envs, from each env's level
 """
 
 from __future__ import annotations
@@ -17,7 +28,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["AssistCurriculum", "DEFAULT_LANE_TABLE"]
+__all__ = ["AssistCurriculum", "DEFAULT_LANE_TABLE", "MODES"]
+
+MODES = ("per_env", "global")
 
 # Table 1: "if F_max > f_above, the unlocked lanes are `lanes`", evaluated top-down.
 DEFAULT_LANE_TABLE: tuple[tuple[float, tuple[int, ...]], ...] = (
@@ -30,6 +43,7 @@ DEFAULT_LANE_TABLE: tuple[tuple[float, tuple[int, ...]], ...] = (
 )
 
 _DEFAULTS: dict[str, Any] = dict(
+    mode="per_env",
     f_max_init=200.0,
     f_max_step=20.0,
     f_max_min=0.0,
@@ -37,13 +51,14 @@ _DEFAULTS: dict[str, Any] = dict(
     beta_step=0.02,
     beta_min=0.6,
     window=35,
+    global_window_per_env=0.25,
     pass_fraction=0.6,
+    fall_back_fraction=0.3,
     gate_height=1.2706,  # g1_29dof_figures.json: head_gate_m (85% of the base-chair rise)
     final_steps=50,
     lane_table=DEFAULT_LANE_TABLE,
     num_lanes=8,
     schedule=True,
-    fresh_episodes_only=True,
 )
 
 
@@ -52,17 +67,23 @@ def _public_attrs(obj: Any) -> dict[str, Any]:
     return {n: getattr(obj, n) for n in dir(obj) if not n.startswith("_")}
 
 
+def num_levels_for(f_max_init: float, f_max_step: float, f_max_min: float, beta_init: float, beta_step: float,
+                   beta_min: float) -> int:
+    """Levels from the initial state to the one where both F and beta sit on their floors."""
+    steps_f = math.ceil((f_max_init - f_max_min) / f_max_step - 1e-9) if f_max_step > 0 else 0
+    steps_b = math.ceil((beta_init - beta_min) / beta_step - 1e-9) if beta_step > 0 else 0
+    return max(steps_f, steps_b, 0) + 1
+
+
 class AssistCurriculum:
-    """Gate-driven decay of ``F_max`` and ``beta_max`` with progressive chair-lane unlocking.
+    """Levels of assist force, action bound and chair lanes, moved by the behavioural gate.
 
-    Config comes from ``cfg`` (an object with attributes, a class, or a mapping) and is
-    overridden by keyword arguments; unknown attributes are ignored. ``schedule_off=True``
-    in the config is accepted as ``schedule=False``.
+    Config comes from ``cfg`` (an object with attributes, a class, or a mapping) and is overridden by keyword
+    arguments; unknown config attributes are ignored, unknown keyword arguments are an error.
 
-    Device state (updated in place, so references held by the env stay valid):
-    ``f_max``, ``beta_max`` (0-dim float), ``window_buf`` (window,) bool, ``window_ptr``,
-    ``window_count``, ``num_passes`` (0-dim long), ``pass_rate`` (0-dim float, success
-    fraction of the window at the last ``update``, before a pass clears it).
+    Device state, updated in place (references held by the env stay valid): ``level`` (N,) long; ``f_max`` and
+    ``beta_max`` (N,) float, the values of each env's level; for ``mode="global"`` also the window of finished
+    episodes (``window_buf``, ``window_ptr``, ``window_count``), ``num_passes`` and ``pass_rate``.
     """
 
     def __init__(self, num_envs: int, device: torch.device | str = "cpu", cfg: Any = None, **kwargs: Any):
@@ -70,91 +91,103 @@ class AssistCurriculum:
         if cfg is not None:
             src = cfg if isinstance(cfg, Mapping) else _public_attrs(cfg)
             p.update({name: src[name] for name in p if name in src})
-            sched_off = src.get("schedule_off")
-            if sched_off is not None and "schedule" not in kwargs:
-                p["schedule"] = not bool(sched_off)
-        if "schedule_off" in kwargs:
-            kwargs["schedule"] = not bool(kwargs.pop("schedule_off"))
         unknown = set(kwargs) - set(p)
         if unknown:
             raise TypeError(f"unknown curriculum arguments: {sorted(unknown)}")
         p.update(kwargs)
+        if p["mode"] not in MODES:
+            raise ValueError(f"curriculum.mode must be one of {MODES}, got {p['mode']!r}")
 
         self.num_envs = int(num_envs)
         self.device = torch.device(device)
-        self.f_max_init = float(p["f_max_init"])
-        self.f_max_step = float(p["f_max_step"])
-        self.f_max_min = float(p["f_max_min"])
-        self.beta_init = float(p["beta_init"])
-        self.beta_step = float(p["beta_step"])
-        self.beta_min = float(p["beta_min"])
-        self.window = int(p["window"])
-        self.pass_fraction = float(p["pass_fraction"])
+        self.mode = str(p["mode"])
         self.gate_height = float(p["gate_height"])
         self.final_steps = int(p["final_steps"])
         self.num_lanes = int(p["num_lanes"])
         self.schedule = bool(p["schedule"])
-        # Only episodes that began after the last pass count towards the next one. With thousands of envs, dozens
-        # of episodes end every step, and episodes started under the old (stronger) assist would otherwise pass
-        # the gate again within a few steps: on an H100 at 16384 envs the assist fell 200 -> 60 N in a handful
-        # of iterations and the policy collapsed back onto the seat.
-        self.fresh_episodes_only = bool(p["fresh_episodes_only"])
+        self.pass_fraction = float(p["pass_fraction"])
+        self.fall_back_fraction = float(p["fall_back_fraction"])
+        self.window = max(int(p["window"]), math.ceil(float(p["global_window_per_env"]) * self.num_envs))
         if self.window < 1 or self.final_steps < 1:
             raise ValueError("window and final_steps must be >= 1")
-        # Integer threshold avoids float round-off at exactly pass_fraction (21/35 == 0.6).
+        # Integer thresholds avoid float round-off at exactly pass_fraction (21/35 == 0.6).
         self.required_successes = max(math.ceil(self.pass_fraction * self.window - 1e-9), 0)
+        self.fall_back_successes = math.floor(self.fall_back_fraction * self.window + 1e-9)
 
-        self.lane_table = [(float(f), tuple(int(l) for l in lanes)) for f, lanes in p["lane_table"]]
-        if not self.lane_table:
-            raise ValueError("lane_table must not be empty")
         dev = self.device
-        self._thresholds = torch.tensor([f for f, _ in self.lane_table], dtype=torch.float32, device=dev)
-        masks = torch.zeros(len(self.lane_table), self.num_lanes, dtype=torch.bool)
-        for r, (_, lanes) in enumerate(self.lane_table):
-            if not lanes or min(lanes) < 0 or max(lanes) >= self.num_lanes:
-                raise ValueError(f"lane_table row {r} has invalid lanes {lanes}")
-            masks[r, list(lanes)] = True
-        self._lane_masks = masks.to(dev)
-        self._lane_ids = torch.arange(self.num_lanes, device=dev)
-        self._last_row = torch.tensor(len(self.lane_table) - 1, device=dev)
+        n_levels = num_levels_for(*(float(p[k]) for k in
+                                    ("f_max_init", "f_max_step", "f_max_min", "beta_init", "beta_step", "beta_min")))
+        k = torch.arange(n_levels, dtype=torch.float32)
+        self.f_of_level = (p["f_max_init"] - k * p["f_max_step"]).clamp_min(p["f_max_min"]).to(dev)
+        self.beta_of_level = (p["beta_init"] - k * p["beta_step"]).clamp_min(p["beta_min"]).to(dev)
+        self.num_levels = n_levels
+        self.top_level = n_levels - 1
+        self.lane_table = [(float(f), tuple(int(l) for l in lanes)) for f, lanes in p["lane_table"]]
+        self.lanes_of_level = self._lane_masks(self.f_of_level.cpu()).to(dev)  # (levels, lanes) bool
 
-        self._f_max = torch.tensor(self.f_max_init, dtype=torch.float32, device=dev)
-        self._beta_max = torch.tensor(self.beta_init, dtype=torch.float32, device=dev)
+        self.level = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+        self.f_max = torch.zeros(self.num_envs, device=dev)
+        self.beta_max = torch.zeros(self.num_envs, device=dev)
+        self.frozen = False
+        self.eval_beta_override: float | None = None
+        self._refresh_level_values()
+
         self.window_buf = torch.zeros(self.window, dtype=torch.bool, device=dev)
         self.window_ptr = torch.zeros((), dtype=torch.long, device=dev)
         self.window_count = torch.zeros((), dtype=torch.long, device=dev)
         self.num_passes = torch.zeros((), dtype=torch.long, device=dev)
         self.pass_rate = torch.zeros((), dtype=torch.float32, device=dev)
-        self.last_passed = torch.zeros((), dtype=torch.bool, device=dev)
+        self.episode_start_level = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+        # Finished episodes and successes since the last log_dict(), for the logged success rate.
+        self._done_since_log = torch.zeros((), device=dev)
+        self._success_since_log = torch.zeros((), device=dev)
 
         self.head_buf = torch.zeros(self.num_envs, self.final_steps, dtype=torch.float32, device=dev)
         self.head_count = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
         self._head_ptr = torch.zeros((), dtype=torch.long, device=dev)  # shared write column
         self._cols = torch.arange(self.final_steps, device=dev)
-        self.episode_start_pass = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
 
-    # ---- scalar state (assignable: cur.f_max = 0.0 writes in place) ----
-    @property
-    def f_max(self) -> Tensor:
-        return self._f_max
+    def _lane_masks(self, f_of_level: Tensor) -> Tensor:
+        if not self.lane_table:
+            raise ValueError("lane_table must not be empty")
+        rows = torch.zeros(len(self.lane_table), self.num_lanes, dtype=torch.bool)
+        for r, (_, lanes) in enumerate(self.lane_table):
+            if not lanes or min(lanes) < 0 or max(lanes) >= self.num_lanes:
+                raise ValueError(f"lane_table row {r} has invalid lanes {lanes} (the pose library has "
+                                 f"{self.num_lanes} lanes)")
+            rows[r, list(lanes)] = True
+        if not self.schedule:
+            return torch.ones(len(f_of_level), self.num_lanes, dtype=torch.bool)
+        thresholds = torch.tensor([f for f, _ in self.lane_table])
+        above = f_of_level[:, None] > thresholds[None, :]  # (levels, rows)
+        row = torch.where(above.any(dim=1), above.int().argmax(dim=1), torch.tensor(len(self.lane_table) - 1))
+        return rows[row]
 
-    @f_max.setter
-    def f_max(self, value: float | Tensor) -> None:
-        self._f_max.copy_(torch.as_tensor(value, dtype=torch.float32))
+    def _refresh_level_values(self) -> None:
+        if self.frozen:
+            return
+        self.f_max.copy_(self.f_of_level[self.level])
+        self.beta_max.copy_(self.beta_of_level[self.level])
 
-    @property
-    def beta_max(self) -> Tensor:
-        return self._beta_max
+    # ---- evaluation ----
+    def freeze(self, f_max: float = 0.0, beta_max: float | None = None) -> None:
+        """Fix every env's assist and action bound (the evaluator: no assist, the final level's beta)."""
+        self.f_max.fill_(float(f_max))
+        self.beta_max.fill_(self.eval_beta_max() if beta_max is None else float(beta_max))
+        self.frozen = True
 
-    @beta_max.setter
-    def beta_max(self, value: float | Tensor) -> None:
-        self._beta_max.copy_(torch.as_tensor(value, dtype=torch.float32))
+    def unfreeze(self) -> None:
+        """Back to training: each env's assist and action bound follow its level again."""
+        self.frozen = False
+        self._refresh_level_values()
 
-    def set_eval_state(self, f_max: float = 0.0, beta_max: float | None = None) -> None:
-        """Force-free evaluation state; ``beta_max=None`` keeps the current (e.g. loaded) value."""
-        self.f_max = f_max
-        if beta_max is not None:
-            self.beta_max = beta_max
+    def eval_beta_max(self) -> float:
+        """The action bound a checkpoint is evaluated at: the final level's (per_env), the current one's (global)."""
+        if self.eval_beta_override is not None:
+            return self.eval_beta_override
+        if self.mode == "per_env":
+            return float(self.beta_of_level[self.top_level])
+        return float(self.beta_of_level[self.level[0]])
 
     # ---- per-env head-height buffer ----
     def record_head_height(self, h: Tensor) -> None:
@@ -171,113 +204,148 @@ class AssistCurriculum:
         return s / self.head_count.clamp_min(1).to(s.dtype)
 
     def reset_envs(self, mask: Tensor) -> None:
-        """Clear the head buffers of the envs in ``mask`` (N,) bool."""
+        """Clear the head buffers of the envs in ``mask`` (N,) bool; their next episode starts at their level."""
         m = mask.bool()
         self.head_count.masked_fill_(m, 0)
         self.head_buf.masked_fill_(m[:, None], 0.0)
-        self.episode_start_pass.copy_(torch.where(m, self.num_passes, self.episode_start_pass))
+        self.episode_start_level.copy_(torch.where(m, self.level, self.episode_start_level))
 
-    # ---- gate ----
-    def update(self, done: Tensor) -> Tensor:
-        """Push outcomes of the ``done`` (N,) envs into the window and evaluate the gate.
+    # ---- the gate ----
+    def episode_success(self, certified: Tensor | None = None) -> Tensor:
+        """(N,) the gate: mean head height of the final steps above ``gate_height`` (and ``certified``, if given:
+        e.g. no assist acting at the end)."""
+        ok = self.episode_final_mean() > self.gate_height
+        return ok if certified is None else ok & certified.bool()
 
-        Returns the 0-dim bool "passed this step". Head buffers are not cleared here.
-        """
+    def update(self, done: Tensor, certified: Tensor | None = None) -> None:
+        """Move levels on the outcomes of the ``done`` (N,) episodes."""
+        self.eval_beta_override = None  # training on: the old checkpoint's beta no longer describes the policy
         d = done.bool().view(-1)
-        if self.fresh_episodes_only:
-            d = d & (self.episode_start_pass == self.num_passes)
-        success = self.episode_final_mean() > self.gate_height
+        success = self.episode_success(certified)
+        self._done_since_log += d.sum()
+        self._success_since_log += (d & success).sum()
+        if self.mode == "per_env":
+            step = (d & success).long() - (d & ~success).long()
+            self.level.copy_((self.level + step).clamp(0, self.top_level))
+        else:
+            self._update_global(d & (self.episode_start_level == self.level), success)
+        self._refresh_level_values()
+
+    def _update_global(self, d: Tensor, success: Tensor) -> None:
+        """The paper's gate over a window of fresh episodes, able to fall back; one level for every env."""
         n_done = d.sum()
         rank = torch.cumsum(d.long(), dim=0) - 1  # order among this step's done envs
-        skip = (n_done - self.window).clamp_min(0)  # overflow: keep only the last `window`
+        skip = (n_done - self.window).clamp_min(0)  # more done than the window holds: keep the last `window`
         keep = d & (rank >= skip)
         slot = (self.window_ptr + rank - skip) % self.window
-        slot = torch.where(keep, slot, torch.full_like(slot, self.window))  # dummy slot
-        ext = torch.cat([self.window_buf, self.window_buf.new_zeros(1)])
-        ext = ext.scatter(0, slot, success)  # dummy slot absorbs non-kept envs
-        added = n_done.clamp_max(self.window)
+        slot = torch.where(keep, slot, torch.full_like(slot, self.window))  # dummy slot for the others
+        ext = torch.cat([self.window_buf, self.window_buf.new_zeros(1)]).scatter(0, slot, success)
         self.window_buf.copy_(ext[: self.window])
-        self.window_ptr.copy_((self.window_ptr + added) % self.window)
+        self.window_ptr.copy_((self.window_ptr + n_done.clamp_max(self.window)) % self.window)
         self.window_count.copy_((self.window_count + n_done).clamp_max(self.window))
 
         n_succ = self.window_buf.sum()
         self.pass_rate.copy_(n_succ.float() / self.window_count.clamp_min(1).float())
-        passed = (self.window_count >= self.window) & (n_succ >= self.required_successes)
-        self.last_passed.copy_(passed)
-
-        f_next = (self._f_max - self.f_max_step).clamp_min(self.f_max_min)
-        beta_next = (self._beta_max - self.beta_step).clamp_min(self.beta_min)
-        self._f_max.copy_(torch.where(passed, f_next, self._f_max))
-        self._beta_max.copy_(torch.where(passed, beta_next, self._beta_max))
+        full = self.window_count >= self.window
+        passed = full & (n_succ >= self.required_successes)
+        fell_back = full & (n_succ <= self.fall_back_successes)
+        level = (self.level[0] + passed.long() - fell_back.long()).clamp(0, self.top_level)
+        self.level.fill_(0).add_(level)  # no host sync: the new level is a device scalar
         self.num_passes.add_(passed.long())
-        self.window_buf.logical_and_(~passed)
-        self.window_ptr.masked_fill_(passed, 0)
-        self.window_count.masked_fill_(passed, 0)
-        return passed
+        moved = passed | fell_back
+        self.window_buf.logical_and_(~moved)
+        self.window_ptr.masked_fill_(moved, 0)
+        self.window_count.masked_fill_(moved, 0)
 
     # ---- lanes ----
     def unlocked_lanes(self) -> Tensor:
-        """(num_lanes,) bool mask of the lanes unlocked at the current ``f_max``."""
-        if not self.schedule:
-            return torch.ones(self.num_lanes, dtype=torch.bool, device=self.device)
-        cond = self._f_max > self._thresholds
-        row = torch.where(cond.any(), cond.int().argmax(), self._last_row)
-        return self._lane_masks.index_select(0, row.view(1)).squeeze(0)  # no 0-dim tensor indexing
+        """(N, num_lanes) bool: the chairs of each env's level."""
+        return self.lanes_of_level[self.level]
 
-    def sample_lanes(
-        self, n: int | Tensor, generator: torch.Generator | None = None, current: Tensor | None = None
-    ) -> Tensor:
-        """Uniformly sample unlocked lanes (long).
-
-        ``n`` int -> (n,) samples. ``n`` a (N,) bool mask -> (N,) samples; with ``current``
-        the envs outside the mask keep ``current``, otherwise every env gets a fresh sample.
-        """
-        count = n if isinstance(n, int) else n.shape[0]
-        noise = torch.rand(count, self.num_lanes, generator=generator, device=self.device)
+    def sample_lanes(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """(n,) long: a uniform pick among each env's unlocked lanes (n = num_envs)."""
+        if n != self.num_envs:
+            raise ValueError(f"sample_lanes draws one lane per env: n must be {self.num_envs}, got {n}")
+        noise = torch.rand(n, self.num_lanes, generator=generator, device=self.device)
         # argmax of iid uniforms over the unlocked lanes is a uniform pick among them.
-        noise = torch.where(self.unlocked_lanes()[None, :], noise, torch.full_like(noise, -1.0))
-        lanes = noise.argmax(dim=-1)
-        if isinstance(n, Tensor) and current is not None:
-            lanes = torch.where(n.bool(), lanes, current.to(lanes.dtype))
-        return lanes
+        return torch.where(self.unlocked_lanes(), noise, torch.full_like(noise, -1.0)).argmax(dim=-1)
 
     # ---- checkpointing / logging ----
     def state_dict(self) -> dict[str, Any]:
-        """Plain-Python snapshot of the curriculum (host sync; not for the step)."""
+        """Plain-Python snapshot (host sync; not for the step). Levels are kept as a histogram, so a run can
+        resume with another number of envs."""
         return {
-            "f_max": float(self._f_max.item()),
-            "beta_max": float(self._beta_max.item()),
+            "mode": self.mode,
+            "level_counts": torch.bincount(self.level, minlength=self.num_levels).cpu().tolist(),
+            "f_of_level": self.f_of_level.cpu().tolist(),
+            "beta_of_level": self.beta_of_level.cpu().tolist(),
             "window_buffer": [bool(x) for x in self.window_buf.cpu().tolist()],
             "window_ptr": int(self.window_ptr.item()),
             "window_count": int(self.window_count.item()),
             "num_passes": int(self.num_passes.item()),
             "pass_rate": float(self.pass_rate.item()),
+            "eval_beta_max": self.eval_beta_max(),
         }
 
     def load_state_dict(self, d: Mapping[str, Any]) -> None:
         """Restore a :meth:`state_dict` snapshot (per-env head buffers are not part of it)."""
-        self.f_max = d["f_max"]
-        self.beta_max = d["beta_max"]
-        buf = torch.as_tensor(list(d["window_buffer"]), dtype=torch.bool)
-        if buf.numel() != self.window:
-            raise ValueError(f"window_buffer has {buf.numel()} entries, expected {self.window}")
-        self.window_buf.copy_(buf)
-        self.window_ptr.fill_(int(d.get("window_ptr", int(d["window_count"]) % self.window)))
-        self.window_count.fill_(int(d["window_count"]))
-        self.num_passes.fill_(int(d["num_passes"]))
-        self.episode_start_pass.fill_(int(d["num_passes"]))  # running episodes count as started now
-        self.pass_rate.fill_(float(d.get("pass_rate", 0.0)))
+        if "level_counts" not in d:
+            self._load_scalar_state(d)
+            return
+        self.eval_beta_override = None
+        counts = torch.as_tensor(d["level_counts"], dtype=torch.long)
+        if counts.numel() != self.num_levels:
+            raise ValueError(f"the checkpoint's curriculum has {counts.numel()} levels, this config {self.num_levels}: "
+                             "resume with the curriculum config it was trained with")
+        if d.get("mode", self.mode) != self.mode:
+            raise ValueError(f"the checkpoint's curriculum mode is {d['mode']!r}, this config's {self.mode!r}")
+        # Spread this run's envs over the saved levels in proportion (exact when num_envs is unchanged).
+        edges = torch.cumsum(counts.double(), 0) / counts.sum().clamp_min(1)
+        quantile = (torch.arange(self.num_envs, dtype=torch.float64) + 0.5) / self.num_envs
+        levels = torch.searchsorted(edges, quantile, right=True).clamp_max(self.num_levels - 1)
+        self.level.copy_(levels[torch.randperm(self.num_envs)].to(self.device))
+        if self.mode == "global":
+            buf = torch.as_tensor(list(d["window_buffer"]), dtype=torch.bool)
+            if buf.numel() == self.window:
+                self.window_buf.copy_(buf)
+                self.window_ptr.fill_(int(d["window_ptr"]))
+                self.window_count.fill_(int(d["window_count"]))
+            self.pass_rate.fill_(float(d.get("pass_rate", 0.0)))
+        self.num_passes.fill_(int(d.get("num_passes", 0)))
+        self.episode_start_level.copy_(self.level)
+        self._refresh_level_values()
+
+    def _load_scalar_state(self, d: Mapping[str, Any]) -> None:
+        """A checkpoint of the earlier single-gate curriculum (one F_max and beta_max): every env at the nearest
+        level, and the checkpoint evaluated at the beta it was trained with."""
+        # The nearest F_max (it sets the chairs), then the nearest beta.
+        dist = (self.f_of_level - float(d["f_max"])).abs() * 1e3 + (self.beta_of_level - float(d["beta_max"])).abs()
+        self.level.fill_(int(dist.argmin()))
+        self.num_passes.fill_(int(d.get("num_passes", 0)))
+        self.episode_start_level.copy_(self.level)
+        self.eval_beta_override = float(d["beta_max"])
+        self._refresh_level_values()
 
     def log_dict(self) -> dict[str, Tensor]:
-        """0-dim float tensors for ``extras["log"]`` (rsl-rl logs keys with "/" verbatim)."""
-        unlocked = self.unlocked_lanes()
-        highest = torch.where(unlocked, self._lane_ids, torch.full_like(self._lane_ids, -1)).max()
-        return {
-            "Curriculum/f_max": self._f_max.clone(),
-            "Curriculum/beta_max": self._beta_max.clone(),
-            "Curriculum/num_unlocked_lanes": unlocked.sum().float(),
-            "Curriculum/highest_lane": highest.float(),
-            "Curriculum/gate_pass_rate": self.pass_rate.clone(),
-            "Curriculum/window_fill": self.window_count.float(),
-            "Curriculum/num_passes": self.num_passes.float(),
+        """0-dim float tensors for ``extras["log"]``: the level distribution and the gate's success rate."""
+        hist = torch.bincount(self.level, minlength=self.num_levels).float() / self.num_envs
+        lanes = self.unlocked_lanes()
+        highest = torch.where(lanes, torch.arange(self.num_lanes, device=self.device), -1).amax(dim=1)
+        out = {
+            "Curriculum/f_max": self.f_max.mean(),
+            "Curriculum/beta_max": self.beta_max.mean(),
+            "Curriculum/level_mean": self.level.float().mean(),
+            "Curriculum/level_max": self.level.amax().float(),
+            "Curriculum/top_level_fraction": hist[self.top_level].clone(),
+            "Curriculum/highest_lane_mean": highest.float().mean(),
+            "Curriculum/gate_success_rate": self._success_since_log / self._done_since_log.clamp_min(1.0),
         }
+        for k in range(self.num_levels):
+            out[f"Curriculum_levels/level_{k:02d}"] = hist[k].clone()
+        if self.mode == "global":
+            out["Curriculum/window_fill"] = self.window_count.float() / self.window
+            out["Curriculum/window_pass_rate"] = self.pass_rate.clone()
+            out["Curriculum/num_passes"] = self.num_passes.float()
+        self._done_since_log.zero_()
+        self._success_since_log.zero_()
+        return out

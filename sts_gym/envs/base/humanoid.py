@@ -39,6 +39,13 @@ class Humanoid(BaseTask):
         mjm.actuator_gainprm[:, 0] = kp
         mjm.actuator_biasprm[:, 1] = -kp
         mjm.actuator_biasprm[:, 2] = -kd
+        dofs = mjm.jnt_dofadr[mjm.actuator_trnid[:, 0]]
+        for field, value in (("dof_armature", getattr(ctrl, "joint_armature", None)),
+                             ("dof_frictionloss", getattr(ctrl, "joint_frictionloss", None))):
+            if value is not None:  # None keeps the model file's values
+                if not value >= 0:
+                    raise ValueError(f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}")
+                getattr(mjm, field)[dofs] = float(value)
 
     def _init_indices(self) -> None:
         mjm, a, dev = self.mj_model, self.cfg.asset, self.device

@@ -35,6 +35,8 @@ class HumanoidCfg(BaseConfig):
         action_scale: list[float] = []
         kp: list[float] = []
         kd: list[float] = []
+        joint_armature: float | None = None  # on every actuated joint; None keeps the model file's
+        joint_frictionloss: float | None = None
         clip_actions = 1.0
 
     class termination:

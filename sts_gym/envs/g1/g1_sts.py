@@ -17,7 +17,7 @@ from sts_gym.sts.pose_library import PoseLibrary
 from sts_gym.utils import math as qmath
 from sts_gym.utils.helpers import class_to_dict
 
-STAGES = ("common", "rising", "rise_low", "standing")
+STAGES = ("common", "rising", "rise_low", "standing", "risen")
 FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
 
 
@@ -98,8 +98,22 @@ class G1Sts(Humanoid):
         self.h0 = torch.zeros(n, device=dev)
         self.seat_height = torch.zeros(n, device=dev)
         self.q_ref = torch.zeros(n, self.num_actions, device=dev)
+        self._init_assist_and_timeouts()
         self.forced_lanes: torch.Tensor | None = None
         self.evaluation = False
+
+    def _init_assist_and_timeouts(self) -> None:
+        n, dev, dt = self.num_envs, self.device, self.dt
+        ramp = self.cfg.assist.ramp_out_after_standing_s
+        self.assist_ramp_steps = None if ramp is None else max(int(round(ramp / dt)), 1)
+        self.assist_scale = torch.ones(n, device=dev)  # the fraction of this env's F_max acting now
+        never = self.max_episode_length + 1
+        self._never = never
+        self.first_standing_step = torch.full((n,), never, dtype=torch.long, device=dev)
+        timeout = self.cfg.termination.seated_timeout_s
+        self.seated_timeout_steps = None if timeout is None else int(round(timeout / dt))
+        self.seated_timeout_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._seated_timeouts_since_log = torch.zeros((), device=dev)
 
     def _init_brace_pairs(self) -> None:
         """Geom pairs (environment, non-foot robot geom) whose contacts the anti-brace term counts."""
@@ -138,7 +152,8 @@ class G1Sts(Humanoid):
             self.poses = poses.to(self.device)
             self.num_lanes = len(self.poses.lane_heights)
         self.evaluation = True
-        self.curriculum.set_eval_state(f_max=0.0)
+        self.curriculum.freeze(f_max=0.0)
+        self.beta_max.copy_(self.curriculum.beta_max)
         self.cfg.noise.add_noise = False
         if lanes is not None:
             lanes = torch.as_tensor(lanes, dtype=torch.long, device=self.device)
@@ -169,11 +184,29 @@ class G1Sts(Humanoid):
         )
         self.sim.set_static_geom_pos(self.seat_geom, seat_pos)
         self.curriculum.reset_envs(mask)
+        self.first_standing_step.masked_fill_(mask, self._never)
+        self.assist_scale.masked_fill_(mask, 1.0)
 
     # ------------------------------------------------------------------------------------------ stepping
     def apply_external_forces(self) -> None:
         if self.cfg.assist.enabled:
-            self.sim.xfrc_applied[:, self.root_body, 2] = self.curriculum.f_max
+            self.sim.xfrc_applied[:, self.root_body, 2] = self.assist_force
+
+    @property
+    def assist_force(self) -> torch.Tensor:
+        """(N,) the upward pelvis force acting now: the env's level's F_max, ramped out after standing."""
+        return self.curriculum.f_max * self.assist_scale
+
+    def update_assist_scale(self, standing: torch.Tensor) -> None:
+        """Start each env's ramp-out the first time it stands; the scale falls linearly to 0 and stays there."""
+        if self.assist_ramp_steps is None:
+            return
+        t = self.episode_length_buf
+        self.first_standing_step = torch.where(standing & (self.first_standing_step > t), t,
+                                               self.first_standing_step)
+        elapsed = (t - self.first_standing_step).clamp_min(0).float()  # 0 before the env first stood
+        self.assist_scale = torch.where(self.first_standing_step <= t,
+                                        (1.0 - elapsed / self.assist_ramp_steps).clamp(0.0, 1.0), 1.0)
 
     def compute_derived(self, contacts: bool = True) -> None:
         super().compute_derived(contacts)
@@ -185,10 +218,11 @@ class G1Sts(Humanoid):
             self.rho = (self.head_height - self.h0_lane0) / max(r.h_stand - self.h0_lane0, r.eps)
             low, standing = self.head_height < self.abs_low, self.head_height >= self.abs_standing
         ones = torch.ones_like(low)
-        self.stage_gates = torch.stack((ones, ~standing, low, standing), dim=1).float()  # STAGES order
+        self.stage_gates = torch.stack((ones, ~standing, low, standing, ~low), dim=1).float()  # STAGES order
         self.rise_low = low
         if contacts:
             self.compute_contact_state()
+            self.update_assist_scale(standing)
 
     def compute_contact_state(self) -> None:
         """Touch sensors, feet, COP and support hull (sensor data exist only after a physics step)."""
@@ -212,6 +246,15 @@ class G1Sts(Humanoid):
         """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing")."""
         return dict(zip(STAGES, self.stage_gates.unbind(dim=1)))
 
+    def check_termination(self) -> None:
+        super().check_termination()
+        if self.seated_timeout_steps is None:
+            return
+        self.seated_timeout_buf = self.rise_low & (self.episode_length_buf >= self.seated_timeout_steps)
+        self._seated_timeouts_since_log += self.seated_timeout_buf.sum()
+        self.terminated_buf = self.terminated_buf | self.seated_timeout_buf
+        self.reset_buf = self.terminated_buf | self.time_out_buf
+
     def reward_weights(self) -> torch.Tensor:
         return self.stage_gates[:, self._reward_stage_idx]
 
@@ -224,12 +267,13 @@ class G1Sts(Humanoid):
         cur = self.curriculum
         cur.record_head_height(self.head_height)
         if not self.evaluation:  # the protocol runs at the checkpoint's beta_max throughout
-            cur.update(self.reset_buf)
-        self.beta_max.copy_(cur.beta_max.expand(self.num_envs))
+            certified = None if self.assist_ramp_steps is None or not self.cfg.assist.enabled else (
+                self.assist_scale == 0.0)
+            cur.update(self.reset_buf, certified)
+        self.beta_max.copy_(cur.beta_max)
 
     def privileged_observations(self) -> torch.Tensor:
         """Critic-only: rise state, contact state, assist force and the chair."""
-        n = self.num_envs
         return torch.cat(
             (
                 self.head_height.unsqueeze(1),
@@ -239,7 +283,7 @@ class G1Sts(Humanoid):
                 self.touch_force / 100.0,
                 self.com_vel,
                 self.seat_height.unsqueeze(1),
-                self.curriculum.f_max.expand(n, 1) / 100.0,
+                self.assist_force.unsqueeze(1) / 100.0,
             ),
             dim=1,
         )
@@ -249,6 +293,9 @@ class G1Sts(Humanoid):
         log["Task/head_height"] = self.head_height.mean()
         log["Task/rise_fraction"] = self.rho.mean()
         log["Task/standing_fraction"] = self.stage_mask["standing"].mean()
+        log["Task/assist_force_mean"] = self.assist_force.mean()
+        log["Task/seated_timeouts_per_step"] = self._seated_timeouts_since_log / self.cfg.env.log_interval
+        self._seated_timeouts_since_log = torch.zeros_like(self._seated_timeouts_since_log)
         return log
 
     # ------------------------------------------------------------------------------------------ checkpoints
@@ -263,7 +310,7 @@ class G1Sts(Humanoid):
         self.curriculum.load_state_dict(state["curriculum"])
         if self.reward_scaler is not None and "reward_scaler" in state:
             self.reward_scaler.load_state_dict(state["reward_scaler"])
-        self.beta_max.copy_(self.curriculum.beta_max.expand(self.num_envs))
+        self.beta_max.copy_(self.curriculum.beta_max)
 
     # ------------------------------------------------------------------------------------------ rewards: common
     def _reward_roll(self) -> torch.Tensor:

@@ -20,16 +20,35 @@ G1_JOINTS = [
 _LEG_SCALE = [0.2, 0.04, 0.04, 0.25, 0.12, 0.03]
 _WAIST_SCALE = [0.03, 0.03, 0.03]
 _ARM_SCALE = [0.04, 0.03, 0.03, 0.15, 0.02, 0.02, 0.02]
-# Unitree's published MuJoCo deployment gains (kp N m/rad, kd N m s/rad).
+# Unitree's published MuJoCo deployment gains (kp N m/rad, kd N m s/rad): the g1_sts_unitree variant.
 _LEG_KP, _LEG_KD = [100, 100, 100, 150, 40, 40], [2, 2, 2, 4, 2, 2]
 _WAIST_KP, _WAIST_KD = [150, 150, 150], [3, 3, 3]
 _ARM_KP, _ARM_KD = [100, 100, 50, 50, 20, 20, 20], [2, 2, 2, 2, 1, 1, 1]
+UNITREE_KP = _LEG_KP * 2 + _WAIST_KP + _ARM_KP * 2
+UNITREE_KD = _LEG_KD * 2 + _WAIST_KD + _ARM_KD * 2
+
+# The paper's actuation as trained (its released MJCF under MuJoCo 3.4): kp 200 on every joint and the damping
+# that MuJoCo 3.4 compiled from dampratio 2, set explicitly because MuJoCo 4.0 compiles dampratio differently
+# (g1_29dof_figures.json: paper_protocol_figures.released_actuation.kv_as_trained_Nms_per_rad, G1_JOINTS order).
+PAPER_KP = [200.0] * 29
+PAPER_KV = [
+    54.405, 50.072, 12.436, 20.045, 6.394, 5.765,
+    54.405, 50.073, 12.432, 20.045, 6.394, 5.765,
+    29.455, 47.232, 44.545,
+    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
+    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
+]
 
 
 class G1StsCfg(HumanoidCfg):
     class env(HumanoidCfg.env):
-        num_envs = 16384  # the fastest training of 4096 / 8192 / 16384 on an H100 (README, Performance)
-        episode_length_s = 40.0  # 2000 steps at 50 Hz
+        # Each env climbs the curriculum by its own episodes (about ten successes to the final level), so fewer envs
+        # reach it in fewer env steps; 4096 got 24% of its envs there in 50M steps (README, Results). 16384 envs
+        # step faster (README, Performance) but need four times the env steps for the same climb.
+        num_envs = 4096
+        # Training episodes: 12 s (600 steps) instead of the paper's 40 s, so each env meets the gate every 12 s
+        # of simulation; the rise takes about 4 s, and time-outs are bootstrapped. The evaluator runs 40 s.
+        episode_length_s = 12.0
         log_interval = 24  # steps between published episode statistics (one rsl-rl rollout)
 
     class asset(HumanoidCfg.asset):
@@ -45,13 +64,22 @@ class G1StsCfg(HumanoidCfg):
 
     class control(HumanoidCfg.control):
         action_scale = _LEG_SCALE * 2 + _WAIST_SCALE + _ARM_SCALE * 2
-        kp = _LEG_KP * 2 + _WAIST_KP + _ARM_KP * 2
-        kd = _LEG_KD * 2 + _WAIST_KD + _ARM_KD * 2
+        kp = PAPER_KP
+        kd = PAPER_KV
+        joint_armature = 0.01  # the released model's, on every actuated joint
+        # The released model's 0.3 N m joint friction is off by default: with it, MuJoCo Warp and MuJoCo C drift
+        # apart 600x faster (6e-4 vs 1e-6 rad in 10 steps from the same state), which blurs the sim-to-sim check;
+        # side by side on an H100 it cost 2-4% of env-steps/s and learned no faster over 210 iterations.
+        # --set control.joint_frictionloss=0.3 turns it on.
+        joint_frictionloss: float | None = None
 
     class termination(HumanoidCfg.termination):
         com_z_below = 0.35
         abs_roll_above = 0.5
         abs_pitch_above = 1.0
+        # Still seated (rise fraction below rise.low_below) this long into an episode: a failed attempt, ended
+        # without bootstrapping, so that sitting out the episode cannot out-earn trying. None: off (the paper).
+        seated_timeout_s: float | None = 8.0
 
     class rise:
         """Rise fraction rho = (h_head - h0) / max(h_stand - h0, eps) and its stage boundaries."""
@@ -66,33 +94,40 @@ class G1StsCfg(HumanoidCfg):
         """Vertical upward pelvis force F_max (decays with the curriculum)."""
 
         enabled = True
+        # Once an env first reaches the standing stage, its assist ramps linearly to zero over this time and stays
+        # off, so the gate certifies unassisted standing. None: the assist acts all episode (the paper).
+        ramp_out_after_standing_s: float | None = 1.0
 
     class curriculum:
-        """Table 1 and the behavioural gate of Sec. 2.2."""
+        """Table 1 and the behavioural gate of Sec. 2.2, as levels (sts_gym/sts/curriculum.py)."""
 
+        # per_env: each env one level up after an episode that passes the gate, one down after a fall or a finish
+        # below it. global: the paper's single gate, its window scaled with the population, able to fall back.
+        mode = "per_env"
         f_max_init = 200.0
         f_max_step = 20.0
         f_max_min = 0.0
         beta_init = 1.0
-        beta_step = 0.02
+        # The paper lowers beta by 0.02 per pass (20 passes to 0.6); per env, 0.04 reaches both floors together in
+        # 10 passes, so an env needs 10 successful episodes, not 20, to reach the final level.
+        beta_step = 0.04
         beta_min = 0.6  # the paper's released checkpoint stopped at beta_max = 0.6
-        window = 35  # completed episodes
+        window = 35  # global mode: completed episodes, at least ...
+        global_window_per_env = 0.25  # ... this many per env
         pass_fraction = 0.6
+        fall_back_fraction = 0.3  # global mode: a window this bad steps back one level
         gate_rise_fraction = 0.85  # gate = h0(lane 0) + 85% of the lane-0 rise
         final_steps = 50
-        # "if F_max > f_above, these lanes", top-down (Table 1)
+        # "if F_max > f_above, these lanes", top-down (Table 1). The paper's last row drops lane 0, which its
+        # evaluator still tests; ours keeps every chair.
         lane_table = [
             (100.0, [0]),
             (80.0, [0, 1]),
             (60.0, [0, 1, 2, 3]),
             (40.0, [0, 1, 2, 3, 4, 5]),
-            (20.0, [0, 1, 2, 3, 4, 5, 6, 7]),
-            (-1.0e9, [1, 2, 3, 4, 5, 6, 7]),
+            (-1.0e9, [0, 1, 2, 3, 4, 5, 6, 7]),
         ]
         schedule = True  # False: the schedule_off ablation (all lanes from the start, assist decay kept)
-        # Only episodes begun after the last pass count for the next (see AssistCurriculum): without it, thousands
-        # of envs pass the gate again and again within seconds on episodes started under the stronger assist.
-        fresh_episodes_only = True
 
     class rewards(HumanoidCfg.rewards):
         normalize = True  # running return-based reward scaling (the paper trains with reward normalisation)
@@ -101,7 +136,8 @@ class G1StsCfg(HumanoidCfg):
         symmetry_joints = "legs"  # arm joints start randomised; mirroring them would fight the pose library
 
         class stages:
-            """Which stage gates each term: common, rising (rho < 0.8), rise_low (rho < 0.1), standing."""
+            """Which stage gates each term: common, rising (rho < 0.8), rise_low (rho < 0.1), standing (rho >= 0.8),
+            risen (rho >= 0.1)."""
 
             roll = "common"
             waist_yaw = "common"
@@ -109,7 +145,7 @@ class G1StsCfg(HumanoidCfg):
             spin = "common"
             symmetry = "common"
             ankle_flat = "common"
-            survival = "common"
+            survival = "risen"  # the paper's is common; seated, it paid the policy to stay down
             smoothness = "common"
             anti_brace = "common"
             progress = "rising"
@@ -196,6 +232,15 @@ class G1StsCfg(HumanoidCfg):
         else:
             raise ValueError(f"unknown ablation {name!r} for g1_sts; choose one of {', '.join(self.ablations)}")
         self.ablation = name
+
+
+class G1StsUnitreeCfg(G1StsCfg):
+    """g1_sts with Unitree's deployment gains and the model file's own (the real G1's) armature."""
+
+    class control(G1StsCfg.control):
+        kp = UNITREE_KP
+        kd = UNITREE_KD
+        joint_armature = None
 
 
 class G1StsCfgPPO(HumanoidCfgPPO):

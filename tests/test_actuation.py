@@ -1,0 +1,100 @@
+"""The paper's actuation as trained: explicit gains and damping, joint armature, and enough steady torque to stand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sts_gym.envs  # noqa: F401
+from sts_gym.envs.g1.g1_sts_config import PAPER_KV
+from sts_gym.utils.actuation import holding_torques, steady_authority
+from sts_gym.utils.helpers import get_args
+from sts_gym.utils.task_registry import task_registry
+
+LEG_JOINTS = slice(0, 12)
+MARGIN = 1.5
+
+
+@pytest.fixture(scope="module")
+def env():
+    env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", "1", "--device", "cpu"]))
+    return env
+
+
+@pytest.fixture(scope="module")
+def holding_need(env) -> np.ndarray:
+    """(nu,) median over two standing references per chair lane of the torque that holding them takes."""
+    lanes = env.poses.lane.cpu().numpy()
+    picks = [int(i) for lane in range(env.num_lanes) for i in np.flatnonzero(lanes == lane)[:2]]
+    refs = env.poses.standing_qpos[picks].cpu().numpy()
+    return np.median(holding_torques(env.mj_model, refs), axis=0)
+
+
+def _authority(task: str) -> np.ndarray:
+    cfg, _ = task_registry.get_cfgs(task)
+    return steady_authority(cfg.control.kp, cfg.control.action_scale, cfg.curriculum.beta_min)
+
+
+def test_the_model_gets_the_configured_gains_damping_and_armature(env):
+    m = env.mj_model
+    np.testing.assert_allclose(m.actuator_gainprm[:, 0], 200.0)
+    np.testing.assert_allclose(m.actuator_biasprm[:, 1], -200.0)
+    np.testing.assert_allclose(m.actuator_biasprm[:, 2], -np.asarray(PAPER_KV))  # explicit kv, not dampratio
+    dofs = m.jnt_dofadr[m.actuator_trnid[:, 0]]
+    np.testing.assert_allclose(m.dof_armature[dofs], 0.01)
+    assert (m.actuator_forcelimited == 1).all() and m.actuator_forcerange[0, 1] == 88.0  # the G1's real limits
+
+
+def test_joint_friction_is_an_option(env):
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    cfg.control.joint_frictionloss = 0.3
+    mjm = task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()
+    dofs = mjm.jnt_dofadr[mjm.actuator_trnid[:, 0]]
+    np.testing.assert_allclose(mjm.dof_frictionloss[dofs], 0.3)
+    assert (env.mj_model.dof_frictionloss == 0).all()
+    cfg.control.joint_frictionloss = -1.0
+    with pytest.raises(ValueError, match="joint_frictionloss must be >= 0"):
+        task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()
+
+
+def test_the_papers_gains_hold_every_leg_joint_at_the_beta_floor(env, holding_need):
+    auth = _authority("g1_sts")
+    short = {env.joint_names[j]: (round(auth[j], 2), round(holding_need[j], 2))
+             for j in range(12) if auth[j] < MARGIN * holding_need[j]}
+    assert not short, f"kp*s*beta_min below {MARGIN}x the holding torque (authority, need): {short}"
+
+
+def test_unitree_gains_cannot_hold_the_ankles(env, holding_need):
+    """The same check on Unitree's deployment gains fails: the ankle pitch can hold less than standing needs."""
+    auth = _authority("g1_sts_unitree")[LEG_JOINTS]
+    short = [env.joint_names[j] for j in range(12) if auth[j] < holding_need[j]]
+    assert {"left_ankle_pitch_joint", "right_ankle_pitch_joint"} <= set(short)
+
+
+def test_holding_torque_scales_with_gravity(env):
+    """Twice the gravity, twice the torque a static pose needs: the measurement sees the load, not the servo."""
+    ref = env.poses.standing_qpos[:1].cpu().numpy()
+    normal = holding_torques(env.mj_model, ref, hold_s=0.4)[0]
+    heavy_model = env.mj_model.__copy__()
+    heavy_model.opt.gravity[:] = 2.0 * env.mj_model.opt.gravity
+    heavy = holding_torques(heavy_model, ref, hold_s=0.4)[0]
+    for name in ("left_knee_joint", "right_knee_joint", "left_ankle_pitch_joint", "right_ankle_pitch_joint"):
+        j = env.joint_names.index(name)
+        assert 1.7 < heavy[j] / normal[j] < 2.3, (name, normal[j], heavy[j])
+
+
+class _ModelOnly:
+    """Just enough of a task for BaseTask.load_model / Humanoid.configure_model, without building a simulator."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+
+    def scene_path(self):
+        from sts_gym.envs.base.base_task import BaseTask
+
+        return BaseTask.scene_path(self)
+
+    def configure_model(self, mjm):
+        from sts_gym.envs.base.humanoid import Humanoid
+
+        return Humanoid.configure_model(self, mjm)
