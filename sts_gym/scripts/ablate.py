@@ -26,7 +26,7 @@ from sts_gym.utils.helpers import (
     DEFAULT_LOG_ROOT,
     STS_GYM_ROOT_DIR,
     add_common_args,
-    exit_on_checkpoint_error,
+    exit_on_user_error,
     get_load_path,
     list_runs,
 )
@@ -134,5 +134,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
-    with exit_on_checkpoint_error():
+    with exit_on_user_error():
         main()

@@ -31,7 +31,7 @@ from sts_gym.eval.evaluator import (  # noqa: E402
     evaluate,
     write_result,
 )
-from sts_gym.utils.helpers import add_common_args, exit_on_checkpoint_error  # noqa: E402
+from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
     _, train_cfg = task_registry.get_cfgs(args.task)
     resets = args.resets or default_resets(args.device)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
-    with exit_on_checkpoint_error():
+    with exit_on_user_error():
         ckpt = resolve_checkpoint(args, train_cfg)
         print(f"[evaluate] checkpoint: {ckpt}")
         result = evaluate(
@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
             seed=seed,
             trace="lanes" if args.figures else "none",
             logdir=args.logdir,
+            overrides=args.overrides,
         )
     out = Path(args.out) if args.out else ckpt.parent / "evaluation"
     stem = output_stem(args)

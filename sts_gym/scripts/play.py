@@ -20,7 +20,7 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.utils.helpers import add_common_args, exit_on_checkpoint_error  # noqa: E402
+from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
@@ -94,5 +94,5 @@ def play(args: argparse.Namespace) -> dict:
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
-    with exit_on_checkpoint_error():
+    with exit_on_user_error():
         play(parse_args())

@@ -15,7 +15,7 @@ import argparse
 from typing import Any
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
-from sts_gym.utils.helpers import add_common_args, add_training_args, exit_on_checkpoint_error
+from sts_gym.utils.helpers import add_common_args, add_training_args, exit_on_user_error
 from sts_gym.utils.task_registry import task_registry
 
 
@@ -43,7 +43,7 @@ def train(args: argparse.Namespace) -> Any:
 
 
 if __name__ == "__main__":
-    with exit_on_checkpoint_error():
+    with exit_on_user_error():
         stopped_by = getattr(train(parse_args()), "stop_signal", None)
     if stopped_by is not None:
         raise SystemExit(128 + stopped_by)

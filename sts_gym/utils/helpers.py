@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import inspect
 import os
 import random
@@ -366,6 +367,12 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="Multi-GPU training; launch with torchrun --nproc_per_node=N.",
     )
     g.add_argument("--ablation", type=str, default=None, help="Name of an ablation variant to apply.")
+    g.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="Override one config value, e.g. --set control.joint_frictionloss=0 --set curriculum.mode='global' "
+             "(env config) or --set train.algorithm.entropy_coef=0.01 (train config); repeatable. Values are Python "
+             "literals (numbers, None, True, lists, quoted strings); anything else is taken as a string.",
+    )
     g.add_argument("--logdir", type=str, default=DEFAULT_LOG_ROOT, help="Root folder for experiment logs.")
     return parser
 
@@ -390,11 +397,12 @@ USER_ERROR_EXIT_CODE = 2
 
 
 @contextmanager
-def exit_on_checkpoint_error() -> Iterator[None]:
-    """In a script's entry point: a ``CheckpointError`` becomes ``error: <one line>`` on stderr and exit code 2."""
+def exit_on_user_error() -> Iterator[None]:
+    """In a script's entry point: a ``CheckpointError`` or ``ConfigOverrideError`` becomes ``error: <one line>`` on
+    stderr and exit code 2."""
     try:
         yield
-    except CheckpointError as e:
+    except (CheckpointError, ConfigOverrideError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(USER_ERROR_EXIT_CODE) from None
 
@@ -413,6 +421,54 @@ def get_args(argv: list[str] | None = None, description: str = "sts_gym") -> arg
 _RUNNER_ARG_FIELDS = (
     "max_iterations", "experiment_name", "run_name", "load_run", "checkpoint", "save_interval", "max_minutes",
 )
+TRAIN_OVERRIDE_PREFIX = "train."
+
+
+class ConfigOverrideError(ValueError):
+    """A ``--set KEY=VALUE`` that names no config field or is malformed."""
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"a.b.c=value"`` -> (["a", "b", "c"], value), the value read as a Python literal when it is one."""
+    key, sep, raw = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or not all(path):
+        raise ConfigOverrideError(
+            f"--set {text!r}: expected KEY=VALUE with a dotted config path, e.g. control.joint_armature=0.01"
+        )
+    try:
+        value = ast.literal_eval(raw.strip())
+    except (ValueError, SyntaxError):
+        value = raw.strip()
+    return path, value
+
+
+def apply_override(cfg: Any, path: list[str], value: Any, text: str) -> None:
+    """Set ``cfg.<path> = value``; the attribute must exist (a typo is an error that lists the known names)."""
+    node = cfg
+    for i, name in enumerate(path):
+        if not hasattr(node, name) or name.startswith("_"):
+            where = ".".join(path[:i]) or "the config"
+            known = sorted(k for k in dir(node) if not k.startswith("_") and not inspect.isroutine(getattr(node, k)))
+            raise ConfigOverrideError(
+                f"--set {text!r}: {where} has no field {name!r}; known fields: {', '.join(known)}"
+            )
+        if i < len(path) - 1:
+            node = getattr(node, name)
+    if _is_config_node(getattr(node, path[-1])):
+        raise ConfigOverrideError(f"--set {text!r}: {'.'.join(path)} is a config section; set one of its fields")
+    setattr(node, path[-1], value)
+
+
+def apply_overrides(env_cfg: Any | None, train_cfg: Any | None, overrides: list[str]) -> None:
+    """Apply ``--set`` overrides: ``train.``-prefixed keys go to the train config, the others to the env config."""
+    for text in overrides:
+        path, value = parse_override(text)
+        if path[0] + "." == TRAIN_OVERRIDE_PREFIX:
+            if train_cfg is not None:
+                apply_override(train_cfg, path[1:], value, text)
+        elif env_cfg is not None:
+            apply_override(env_cfg, path, value, text)
 
 
 def update_cfg_from_args(env_cfg: Any | None, train_cfg: Any | None, args: argparse.Namespace | None) -> tuple:
@@ -425,6 +481,7 @@ def update_cfg_from_args(env_cfg: Any | None, train_cfg: Any | None, args: argpa
     """
     if args is None:
         return env_cfg, train_cfg
+    apply_overrides(env_cfg, train_cfg, getattr(args, "overrides", None) or [])
     seed = getattr(args, "seed", None)
     if env_cfg is not None:
         num_envs = getattr(args, "num_envs", None)
