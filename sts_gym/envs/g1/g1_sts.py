@@ -107,9 +107,8 @@ class G1Sts(Humanoid):
         ramp = self.cfg.assist.ramp_out_after_standing_s
         self.assist_ramp_steps = None if ramp is None else max(int(round(ramp / dt)), 1)
         self.assist_scale = torch.ones(n, device=dev)  # the fraction of this env's F_max acting now
-        never = self.max_episode_length + 1
-        self._never = never
-        self.first_standing_step = torch.full((n,), never, dtype=torch.long, device=dev)
+        self._never = self.max_episode_length + 1  # first_standing_step of an env that has not stood yet
+        self.first_standing_step = torch.full((n,), self._never, dtype=torch.long, device=dev)
         timeout = self.cfg.termination.seated_timeout_s
         self.seated_timeout_steps = None if timeout is None else int(round(timeout / dt))
         self.seated_timeout_buf = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -243,7 +242,7 @@ class G1Sts(Humanoid):
 
     @property
     def stage_mask(self) -> dict[str, torch.Tensor]:
-        """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing")."""
+        """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing", "risen")."""
         return dict(zip(STAGES, self.stage_gates.unbind(dim=1)))
 
     def check_termination(self) -> None:
@@ -295,7 +294,7 @@ class G1Sts(Humanoid):
         log["Task/standing_fraction"] = self.stage_mask["standing"].mean()
         log["Task/assist_force_mean"] = self.assist_force.mean()
         log["Task/seated_timeouts_per_step"] = self._seated_timeouts_since_log / self.cfg.env.log_interval
-        self._seated_timeouts_since_log = torch.zeros_like(self._seated_timeouts_since_log)
+        self._seated_timeouts_since_log.zero_()
         return log
 
     # ------------------------------------------------------------------------------------------ checkpoints
