@@ -45,13 +45,13 @@ def test_the_model_gets_the_configured_gains_damping_and_armature(env):
     assert (m.actuator_forcelimited == 1).all() and m.actuator_forcerange[0, 1] == 88.0  # the G1's real limits
 
 
-def test_joint_friction_is_an_option(env):
+def test_joint_friction_is_the_released_models_and_can_be_switched_off(env):
+    dofs = env.mj_model.jnt_dofadr[env.mj_model.actuator_trnid[:, 0]]
+    np.testing.assert_allclose(env.mj_model.dof_frictionloss[dofs], 0.3)
     cfg, _ = task_registry.get_cfgs("g1_sts")
-    cfg.control.joint_frictionloss = 0.3
+    cfg.control.joint_frictionloss = None  # keep the model file's (none)
     mjm = task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()
-    dofs = mjm.jnt_dofadr[mjm.actuator_trnid[:, 0]]
-    np.testing.assert_allclose(mjm.dof_frictionloss[dofs], 0.3)
-    assert (env.mj_model.dof_frictionloss == 0).all()
+    assert (mjm.dof_frictionloss == 0).all()
     cfg.control.joint_frictionloss = -1.0
     with pytest.raises(ValueError, match="joint_frictionloss must be >= 0"):
         task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()

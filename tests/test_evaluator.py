@@ -148,6 +148,9 @@ def test_figures_of_a_rollout(traced, tmp_path):
 def _make_env(backend: str, seed: int = 11):
     env_cfg, _ = task_registry.get_cfgs("g1_sts")
     env_cfg.sim.backend = backend
+    # Joint friction is a constraint the two solvers converge on differently (6e-4 rad apart after 10 steps, where
+    # everything else agrees to 1e-6): leave it out, so this compares the models, not the friction solvers.
+    env_cfg.control.joint_frictionloss = None
     env, _ = task_registry.make_env(
         "g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu", "--seed", str(seed)]), env_cfg=env_cfg
     )

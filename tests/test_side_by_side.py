@@ -17,14 +17,14 @@ from sts_gym.utils.task_registry import task_registry
 
 def test_set_overrides_reach_the_env_and_train_configs():
     env_cfg, train_cfg = task_registry.get_cfgs("g1_sts")
-    args = get_args(["--set", "control.joint_frictionloss=0.3", "--set", "curriculum.mode='global'",
+    args = get_args(["--set", "control.joint_frictionloss=0.1", "--set", "curriculum.mode='global'",
                      "--set", "termination.seated_timeout_s=None", "--set", "train.algorithm.entropy_coef=0.01",
                      "--set", "curriculum.lane_table=[(-1e9, [0, 1])]"])
     update_cfg_from_args(env_cfg, train_cfg, args)
-    assert env_cfg.control.joint_frictionloss == 0.3 and env_cfg.curriculum.mode == "global"
+    assert env_cfg.control.joint_frictionloss == 0.1 and env_cfg.curriculum.mode == "global"
     assert env_cfg.termination.seated_timeout_s is None and train_cfg.algorithm.entropy_coef == 0.01
     assert env_cfg.curriculum.lane_table == [(-1e9, [0, 1])]
-    assert task_registry.get_cfgs("g1_sts")[0].control.joint_frictionloss is None  # the registered default is kept
+    assert task_registry.get_cfgs("g1_sts")[0].control.joint_frictionloss == 0.3  # the registered default is kept
 
 
 @pytest.mark.parametrize("text, message", [

@@ -67,11 +67,10 @@ class G1StsCfg(HumanoidCfg):
         kp = PAPER_KP
         kd = PAPER_KV
         joint_armature = 0.01  # the released model's, on every actuated joint
-        # The released model's 0.3 N m joint friction is off by default: with it, MuJoCo Warp and MuJoCo C drift
-        # apart 600x faster (6e-4 vs 1e-6 rad in 10 steps from the same state), which blurs the sim-to-sim check;
-        # side by side on an H100 it cost 2-4% of env-steps/s and learned no faster over 210 iterations.
-        # --set control.joint_frictionloss=0.3 turns it on.
-        joint_frictionloss: float | None = None
+        # The released model's joint friction: 2-4% of env-steps/s on an H100 (side by side with and without).
+        # With it MuJoCo Warp and MuJoCo C drift apart faster step by step (6e-4 vs 1e-6 rad after 10 steps from
+        # one state), yet 16 evaluation trials ended the same in both (README, Results).
+        joint_frictionloss: float | None = 0.3
 
     class termination(HumanoidCfg.termination):
         com_z_below = 0.35
@@ -235,12 +234,13 @@ class G1StsCfg(HumanoidCfg):
 
 
 class G1StsUnitreeCfg(G1StsCfg):
-    """g1_sts with Unitree's deployment gains and the model file's own (the real G1's) armature."""
+    """g1_sts with Unitree's deployment gains and the model file's own (the real G1's) armature, no joint friction."""
 
     class control(G1StsCfg.control):
         kp = UNITREE_KP
         kd = UNITREE_KD
         joint_armature = None
+        joint_frictionloss = None
 
 
 class G1StsCfgPPO(HumanoidCfgPPO):
