@@ -121,6 +121,27 @@ def test_play_without_flags_uses_the_shipped_policy():
     assert "curriculum" in state["infos"]["env_state"]
 
 
+def test_the_shipped_chunk_resumes_with_its_curriculum(tmp_path):
+    """The next training chunk starts from the repo: the shipped checkpoint's levels, iteration and scaler."""
+    from sts_gym.utils.policy_io import shipped_checkpoint
+
+    shipped = shipped_checkpoint("g1_sts")
+    state = torch.load(shipped, map_location="cpu", weights_only=False)
+    counts = torch.tensor(state["infos"]["env_state"]["curriculum"]["level_counts"], dtype=torch.float)
+    run = tmp_path / "logs" / "g1_sts" / "chunk1"
+    run.mkdir(parents=True)
+    (run / f"model_{state['iter']}.pt").write_bytes(shipped.read_bytes())
+    args = get_args(["--task=g1_sts", "--num_envs", "64", "--device", "cpu", "--resume", "--logdir",
+                     str(tmp_path / "logs"), "--load_run", "chunk1"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    runner, _ = task_registry.make_alg_runner(env, name="g1_sts", args=args)
+    assert runner.current_learning_iteration == state["iter"]  # learn() goes on from the next one
+    fractions = torch.bincount(env.curriculum.level, minlength=len(counts)).float() / 64
+    torch.testing.assert_close(fractions, counts / counts.sum(), atol=1.5 / 64, rtol=0)
+    scaler = state["infos"]["env_state"]["reward_scaler"]
+    assert float(env.reward_scaler.var) == pytest.approx(scaler["var"])
+
+
 def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(tmp_path):
     from sts_gym.envs.g1.g1_sts import G1Sts
     from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsCfgPPO
