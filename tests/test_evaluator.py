@@ -6,25 +6,21 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sts_gym.utils.render import select_gl_backend
+import numpy as np
+import pytest
+import torch
 
-select_gl_backend()  # before mujoco is imported (figures render offscreen)
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-import torch  # noqa: E402
-
-import sts_gym.envs  # noqa: E402,F401
-from sts_gym import STS_GYM_ROOT  # noqa: E402
-from sts_gym.eval import metrics  # noqa: E402
-from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate  # noqa: E402
-from sts_gym.eval.mujoco_c import MujocoCSim  # noqa: E402
-from sts_gym.envs.base.sim import BatchedSim  # noqa: E402
-from sts_gym.scripts.evaluate import main as evaluate_main  # noqa: E402
-from sts_gym.scripts.train import train  # noqa: E402
-from sts_gym.sts.cop import capture_point, point_in_support_polygon  # noqa: E402
-from sts_gym.utils.helpers import get_args  # noqa: E402
-from sts_gym.utils.task_registry import task_registry  # noqa: E402
+import sts_gym.envs  # noqa: F401
+from sts_gym import STS_GYM_ROOT
+from sts_gym.eval import metrics
+from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate
+from sts_gym.eval.mujoco_c import MujocoCSim
+from sts_gym.envs.base.sim import BatchedSim
+from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.scripts.train import train
+from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.utils.helpers import get_args
+from sts_gym.utils.task_registry import task_registry
 
 STEPS = 30
 SMALL = ["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", str(STEPS), "--seed", "5"]
@@ -132,13 +128,10 @@ def _seated_dof(r):
     return r.env_info["seated_qpos"][:, r.env_info["qpos_idx"]]
 
 
-def test_figures_of_a_rollout(traced, tmp_path):
+def test_figures_of_a_rollout(traced, tmp_path, offscreen_gl):
     from sts_gym.eval import figures
 
-    try:
-        paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
-    except RuntimeError as e:  # mujoco was imported by an earlier test file without an offscreen GL backend
-        pytest.skip(f"no offscreen rendering in this process: {e}")
+    paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
     for name in ("pitch_joints", "cop_locus", "stop_motion", "video"):
         assert (tmp_path / paths[name].rsplit("/", 1)[-1]).stat().st_size > 1000, name
     assert paths["trial"]["lane"] in (0, 1)

@@ -72,15 +72,22 @@ def test_resume_continues_the_curriculum(trained, tmp_path):
     assert runner.current_learning_iteration == state["iter"]
 
 
-def test_play_exports_and_records_video(trained, tmp_path):
-    args = play_script.parse_args(["--task=g1_sts", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu",
-                                   "--seconds", "0.1", "--out", str(tmp_path)])
-    result = play_script.play(args)
+def _play(trained: Path, out: Path, *extra: str) -> dict:
+    return play_script.play(play_script.parse_args(["--task=g1_sts", "--load_run", "-1", "--logdir", str(trained),
+                                                    "--device", "cpu", "--seconds", "0.1", "--out", str(out), *extra]))
+
+
+def test_play_exports_the_policy(trained, tmp_path):
+    result = _play(trained, tmp_path, "--no-video")
     assert (tmp_path / "policy.pt").is_file() and (tmp_path / "policy.onnx").is_file()
     jit = torch.jit.load(str(tmp_path / "policy.pt"))
     assert jit(torch.zeros(1, 97)).shape == (1, 29)
-    if os.environ.get("MUJOCO_GL") == "osmesa" and "video" in result:
-        assert Path(result["video"]).stat().st_size > 0
+    assert "video" not in result
+
+
+def test_play_records_video(trained, tmp_path, offscreen_gl):
+    result = _play(trained, tmp_path)
+    assert Path(result["video"]).stat().st_size > 0
 
 
 def test_unknown_task_lists_the_registered_ones():

@@ -18,7 +18,7 @@ import json
 import os
 from pathlib import Path
 
-from sts_gym.utils.render import select_gl_backend
+from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 
 select_gl_backend()  # must precede the first `import mujoco`
 
@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> dict:
     resets = args.resets or default_resets(args.device)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
     with exit_on_user_error():
+        if args.figures:
+            require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
         ckpt = resolve_checkpoint(args, train_cfg)
         print(f"[evaluate] checkpoint: {ckpt}")
         result = evaluate(
@@ -90,15 +92,15 @@ def main(argv: list[str] | None = None) -> dict:
             logdir=args.logdir,
             overrides=args.overrides,
         )
-    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
-    stem = output_stem(args)
-    files: dict = {}
-    if args.figures:
-        from sts_gym.eval.figures import make_figures
+        out = Path(args.out) if args.out else ckpt.parent / "evaluation"
+        stem = output_stem(args)
+        files: dict = {}
+        if args.figures:
+            from sts_gym.eval.figures import make_figures
 
-        figs = make_figures(result, out / f"{stem}_figures", video=not args.no_video)
-        result.meta["figures"] = figs
-        files["figures"] = figs
+            figs = make_figures(result, out / f"{stem}_figures", video=not args.no_video)
+            result.meta["figures"] = figs
+            files["figures"] = figs
     js, md = write_result(result, out, name=args.name, stem=stem)
     files.update(json=str(js), markdown=str(md))
     print(result.markdown(args.name))

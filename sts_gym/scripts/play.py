@@ -13,7 +13,7 @@ import argparse
 import os
 from pathlib import Path
 
-from sts_gym.utils.render import select_gl_backend
+from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 
 select_gl_backend()  # must precede the first `import mujoco`
 
@@ -42,6 +42,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def play(args: argparse.Namespace) -> dict:
+    if not args.no_video:
+        require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[play] checkpoint: {ckpt}")

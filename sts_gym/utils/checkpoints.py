@@ -13,11 +13,13 @@ from typing import IO, Any
 
 import torch
 
+from sts_gym.utils.errors import UserError
+
 NETWORK_KEYS = ("actor_state_dict", "critic_state_dict")
 """The networks of an rsl-rl PPO checkpoint."""
 
 
-class CheckpointError(Exception):
+class CheckpointError(UserError):
     """A checkpoint that cannot be used as asked; the message is one line that names the file."""
 
 

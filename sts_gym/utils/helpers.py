@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from sts_gym.utils.checkpoints import CheckpointError, CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.checkpoints import CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.errors import UserError
 
 STS_GYM_ROOT_DIR: str = str(Path(__file__).resolve().parents[2])
 """Repository root (the folder holding ``sts_gym/``, ``logs/``, ``resources/``)."""
@@ -398,11 +399,11 @@ USER_ERROR_EXIT_CODE = 2
 
 @contextmanager
 def exit_on_user_error() -> Iterator[None]:
-    """In a script's entry point: a ``CheckpointError`` or ``ConfigOverrideError`` becomes ``error: <one line>`` on
-    stderr and exit code 2."""
+    """In a script's entry point: a ``UserError`` (a checkpoint, pose library or ``--set`` it cannot use, no GL to
+    render with, ...) becomes ``error: <one line>`` on stderr and exit code 2."""
     try:
         yield
-    except (CheckpointError, ConfigOverrideError) as e:
+    except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(USER_ERROR_EXIT_CODE) from None
 
@@ -424,7 +425,7 @@ _RUNNER_ARG_FIELDS = (
 TRAIN_OVERRIDE_PREFIX = "train."
 
 
-class ConfigOverrideError(ValueError):
+class ConfigOverrideError(UserError, ValueError):
     """A ``--set KEY=VALUE`` that names no config field or is malformed."""
 
 

@@ -2,11 +2,49 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 
+from sts_gym.utils.errors import UserError
 
-def select_gl_backend() -> str:
-    """Pick MUJOCO_GL before mujoco is imported: EGL with a GPU, OSMesa without; a user's choice wins."""
+# The shared libraries each offscreen backend needs, as PyOpenGL loads them: every group must have one that loads.
+BACKEND_LIBRARIES: dict[str, tuple[tuple[str, ...], ...]] = {
+    "egl": (("EGL",), ("OpenGL", "GL")),
+    "osmesa": (("OSMesa",),),
+}
+
+INSTALL_HINT = (
+    "install OSMesa (Debian/Ubuntu: apt-get install libosmesa6), or on an NVIDIA GPU machine the driver's EGL "
+    "library (libEGL.so.1), or set MUJOCO_GL to a backend that works here"
+)
+
+
+class GLBackendError(UserError, RuntimeError):
+    """No offscreen OpenGL to render with; the message is one line that says what to install or pass."""
+
+
+def library_loads(name: str) -> bool:
+    """Whether ``lib<name>.so`` (or ``.so.<N>``) can be loaded, trying the file names PyOpenGL tries."""
+    for filename in [f"lib{name}.so", *(f"lib{name}.so.{i}" for i in range(9, -1, -1))]:
+        try:
+            ctypes.CDLL(filename)
+        except OSError:
+            continue
+        return True
+    return False
+
+
+def backend_available(backend: str) -> bool:
+    return all(any(library_loads(name) for name in group) for group in BACKEND_LIBRARIES[backend])
+
+
+def select_gl_backend() -> str | None:
+    """Set MUJOCO_GL before mujoco is imported; returns the backend, or None if there is no offscreen one.
+
+    A user's MUJOCO_GL wins. Otherwise EGL with a GPU, OSMesa without, each only if its libraries load, else the
+    other one. With neither, MUJOCO_GL stays unset: mujoco then imports fine (an OSMesa or EGL setting whose
+    library is missing makes ``import mujoco`` itself fail) and only rendering fails, see `require_offscreen_gl`.
+    """
     if "MUJOCO_GL" not in os.environ:
         try:
             import torch
@@ -14,9 +52,27 @@ def select_gl_backend() -> str:
             has_gpu = torch.cuda.is_available()
         except ImportError:
             has_gpu = False
-        os.environ["MUJOCO_GL"] = "egl" if has_gpu else "osmesa"
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-    return os.environ["MUJOCO_GL"]
+        preferred = ("egl", "osmesa") if has_gpu else ("osmesa", "egl")
+        backend = next((b for b in preferred if backend_available(b)), None)
+        if backend is None:
+            return None
+        os.environ["MUJOCO_GL"] = backend
+    backend = os.environ["MUJOCO_GL"]
+    if backend in BACKEND_LIBRARIES:
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    return backend
+
+
+def require_offscreen_gl(instead: str) -> str:
+    """The GL backend `select_gl_backend` chose; GLBackendError naming the fix when it found none.
+
+    ``instead`` says how to go on without rendering (e.g. "pass --no-video").
+    """
+    backend = os.environ.get("MUJOCO_GL")
+    if not backend:
+        raise GLBackendError(f"no offscreen OpenGL for rendering: neither libOSMesa nor libEGL loads; {INSTALL_HINT}; "
+                             f"or {instead}")
+    return backend
 
 
 class RolloutRenderer:
@@ -33,10 +89,9 @@ class RolloutRenderer:
         try:
             self.renderer = mujoco.Renderer(mjm, height, width)
         except Exception as e:  # no GL context at all
-            raise RuntimeError(
-                f"MuJoCo could not open an offscreen GL context with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {e}. "
-                "On a CPU machine install OSMesa (Debian/Ubuntu: apt-get install libosmesa6) and set MUJOCO_GL=osmesa; "
-                "with an NVIDIA GPU use MUJOCO_GL=egl. Or pass --no-video."
+            raise GLBackendError(
+                f"MuJoCo could not open an offscreen GL context with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} "
+                f"({' '.join(str(e).split())}); {INSTALL_HINT}; or render nothing (play.py --no-video, evaluate.py without --figures)"
             ) from e
 
     def frame(self, qpos, seat_top: float):
