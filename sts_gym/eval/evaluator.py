@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from sts_gym import STS_GYM_ROOT
+from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.eval import metrics
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.pose_library import PoseLibrary, generate
@@ -310,18 +311,26 @@ def write_result(
 
 def run_trials(env, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
                early_exit_interval: int = 50) -> TrialAccumulator:
-    """Reset every env and roll `policy` for `protocol.steps` steps (earlier if every trial has fallen)."""
+    """Reset every env and roll `policy` for `protocol.steps` steps (earlier if every trial has fallen).
+
+    Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf.
+    """
     with torch.no_grad():
         obs = env.reset()
         acc = TrialAccumulator(env, protocol, trace_envs)
+        watch = NonFiniteWatch(env)
         env.step_observers.append(acc.record)
         try:
             for t in range(protocol.steps):
                 obs, _, _, _ = env.step(policy(obs))
-                if early_exit_interval and (t + 1) % early_exit_interval == 0 and bool(acc.all_finished):
-                    break
+                watch.record(env)
+                if early_exit_interval and (t + 1) % early_exit_interval == 0:
+                    watch.check()
+                    if bool(acc.all_finished):
+                        break
         finally:
             env.step_observers.remove(acc.record)
+        watch.check()
     return acc
 
 

@@ -20,6 +20,7 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
+from sts_gym.envs.base.humanoid import NonFiniteWatch  # noqa: E402
 from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
@@ -68,11 +69,14 @@ def play(args: argparse.Namespace) -> dict:
 
     policy = runner.get_inference_policy(env.device)
     obs = env.reset()
+    watch = NonFiniteWatch(env)
     steps = int(round(args.seconds / env.dt))
     qpos, head = [], []
     with torch.inference_mode():
         for _ in range(steps):
             obs, _, dones, _ = env.step(policy(obs))
+            watch.record(env)
+            watch.check()  # the loop syncs every step anyway
             qpos.append(env.sim.qpos[0].cpu().numpy().copy())
             head.append(float(env.head_height[0]))
             if bool(dones[0]):

@@ -4,6 +4,10 @@ PD targets (the paper's Eq. 2-3), proprioceptive observations (Eq. 1), terminati
 `_reward_<name>` methods and weighted from `cfg.rewards.scales`, masked resets, and one `post_physics_step` where
 termination, rewards, curricula, resets and observations happen in that order. Nothing in `step()` syncs with
 the host or loops over envs.
+
+A world given a NaN/inf action, or whose joint state turns NaN/inf, is terminated and reset in that step with a
+reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so training goes on with the others;
+`NonFiniteWatch` turns such a world into an error for evaluations and rollouts.
 """
 
 from __future__ import annotations
@@ -13,11 +17,45 @@ import torch
 from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
+from sts_gym.utils.errors import UserError
 from sts_gym.utils.helpers import class_to_dict
 from sts_gym.envs.base.sim import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
 
 GRAVITY = 9.81
+
+
+class NonFiniteStateError(UserError, RuntimeError):
+    """A world went NaN/inf during an evaluation or a rollout; the message names the world and the step."""
+
+
+class NonFiniteWatch:
+    """The first control step at which each world went non-finite, kept on the device; `check` raises naming it.
+
+    Call `record(env)` after every `env.step` and `check()` wherever the caller syncs with the host anyway.
+    """
+
+    def __init__(self, env: "Humanoid"):
+        self.first_step = torch.full((env.num_envs,), -1, dtype=torch.long, device=env.device)
+        self.steps = 0
+
+    def record(self, env: "Humanoid") -> None:
+        self.first_step.masked_fill_(env.nonfinite_buf & (self.first_step < 0), self.steps)
+        self.steps += 1
+
+    def check(self) -> None:
+        """Raise NonFiniteStateError for the world that went non-finite first (one host sync)."""
+        seen = self.first_step >= 0
+        if not bool(seen.any()):
+            return
+        step = torch.where(seen, self.first_step, self.steps).min()
+        world = int(torch.nonzero(seen & (self.first_step == step))[0])
+        others = int(seen.sum()) - 1
+        also = f"; {others} other worlds did too" if others else ""
+        raise NonFiniteStateError(
+            f"world {world} (env index) went non-finite (a NaN/inf action or joint state) at control step "
+            f"{int(step)} of the rollout (counting from 0){also}: the policy or the simulation diverged"
+        )
 
 
 class Humanoid(BaseTask):
@@ -83,6 +121,9 @@ class Humanoid(BaseTask):
         self.torques_cmd = torch.zeros(n, na, device=dev)  # unclipped PD torque at the start of the control step
         self.beta_max = torch.ones(n, device=dev)
         self.terminated_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.nonfinite_buf = torch.zeros(n, dtype=torch.bool, device=dev)  # NaN/inf action or joint state this step
+        self._nonfinite_action = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._nonfinite_resets_since_log = torch.zeros((), device=dev)
         self.just_reset = torch.ones(n, dtype=torch.bool, device=dev)
         self.com_prev = torch.zeros(n, 3, device=dev)
         self.head_prev = torch.zeros(n, device=dev)
@@ -126,7 +167,9 @@ class Humanoid(BaseTask):
         clip = self.cfg.control.clip_actions
         self.last_last_actions.copy_(self.last_actions)
         self.last_actions.copy_(self.actions)
-        self.actions.copy_(actions.clamp(-clip, clip))
+        # clamp keeps NaN: zero it here so the physics stays finite; check_termination resets the world.
+        self._nonfinite_action = ~torch.isfinite(actions).all(dim=1)
+        self.actions.copy_(actions.nan_to_num(nan=0.0).clamp(-clip, clip))
         q, qd = self.dof_pos, self.dof_vel
         step = self.actions * self.action_scale * self.beta_max.unsqueeze(1)
         self.targets = torch.clamp(q + step, self.q_low, self.q_high)
@@ -154,13 +197,22 @@ class Humanoid(BaseTask):
 
     def check_termination(self) -> None:
         t = self.cfg.termination
+        finite_state = torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1)
+        self.nonfinite_buf = ~finite_state | self._nonfinite_action
+        self._nonfinite_resets_since_log += self.nonfinite_buf.sum()
         self.terminated_buf = (
             (self.com[:, 2] < t.com_z_below)
             | (self.trunk_roll.abs() > t.abs_roll_above)
             | (self.trunk_pitch.abs() > t.abs_pitch_above)
+            | self.nonfinite_buf
         )
-        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) & ~self.nonfinite_buf
         self.reset_buf = self.terminated_buf | self.time_out_buf
+
+    def finite_world_mean(self, x: torch.Tensor) -> torch.Tensor:
+        """Mean of (N,) `x` over the worlds that are finite this step (one NaN world would make the mean NaN)."""
+        finite = ~self.nonfinite_buf
+        return torch.where(finite, x, 0.0).sum() / finite.sum().clamp(min=1)
 
     def update_curriculum(self) -> None:
         """Hook: curricula that read finished episodes (self.reset_buf) before they are reset."""
@@ -242,6 +294,8 @@ class Humanoid(BaseTask):
         if self.cfg.noise.add_noise:
             policy = policy + (2 * torch.rand_like(policy) - 1) * self.obs_noise_scale
         clip = self.cfg.normalization.clip_observations
+        # A world reset after a non-finite step keeps that step's contact readings until its next physics step.
+        policy, critic = policy.nan_to_num(nan=0.0), critic.nan_to_num(nan=0.0)
         self.obs = TensorDict(
             {"policy": policy.clamp(-clip, clip), "critic": critic.clamp(-clip, clip)},
             batch_size=[self.num_envs],
@@ -275,6 +329,9 @@ class Humanoid(BaseTask):
         gates = self.reward_weights()
         if gates is not None:
             terms = terms * gates
+        # A non-finite world earns 0: its NaN would reach the episode sums of every world (through the logged
+        # matrix product) and rsl-rl's NaN check.
+        terms = torch.where(self.nonfinite_buf.unsqueeze(1), 0.0, terms)
         self.reward_terms = terms
         self.rew_buf = terms.sum(dim=1)
         self.episode_sums += terms
@@ -305,6 +362,8 @@ class Humanoid(BaseTask):
         for i, name in enumerate(self.reward_names):
             log[f"Episode/rew_{name}"] = per_term[i]
         log["Episode/num_finished"] = self._finished_count.clone()
+        log["Diagnostics/nonfinite_resets"] = self._nonfinite_resets_since_log.clone()  # since the last publication
+        self._nonfinite_resets_since_log.zero_()
         self._finished.zero_()
         self._finished_count.zero_()
         self.extras["log"] = log

@@ -22,7 +22,11 @@ FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
 
 
 class RunningReturnScaler:
-    """Divides rewards by the running std of the discounted return (as in VecNormalize), on the device."""
+    """Divides rewards by the running std of the discounted return (as in VecNormalize), on the device.
+
+    A non-finite return is left out of the statistics and restarted at 0, so one diverged env does not turn the
+    scale, and with it every env's reward, into NaN.
+    """
 
     def __init__(self, num_envs: int, device: str, gamma: float, clip: float):
         self.gamma, self.clip = gamma, clip
@@ -33,12 +37,15 @@ class RunningReturnScaler:
 
     def __call__(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         self.ret = self.ret * self.gamma + rew
-        x = self.ret.double()
-        b_mean, b_var, b_n = x.mean(), x.var(unbiased=False), x.numel()
+        finite = torch.isfinite(self.ret)
+        b_n = finite.sum().double()
+        x = torch.where(finite, self.ret, 0.0).double()
+        b_mean = x.sum() / b_n.clamp(min=1)
+        b_var = torch.where(finite, (x - b_mean) ** 2, 0.0).sum() / b_n.clamp(min=1)
         delta, tot = b_mean - self.mean, self.count + b_n
         m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
         self.mean, self.var, self.count = self.mean + delta * b_n / tot, m2 / tot, tot
-        self.ret = self.ret.masked_fill(done, 0.0)
+        self.ret = self.ret.masked_fill(done | ~finite, 0.0)
         return (rew / torch.sqrt(self.var.float() + 1e-8)).clamp(-self.clip, self.clip)
 
     def state_dict(self) -> dict:
@@ -289,9 +296,9 @@ class G1Sts(Humanoid):
 
     def step_log(self) -> dict[str, torch.Tensor]:
         log = dict(self.curriculum.log_dict())
-        log["Task/head_height"] = self.head_height.mean()
-        log["Task/rise_fraction"] = self.rho.mean()
-        log["Task/standing_fraction"] = self.stage_mask["standing"].mean()
+        log["Task/head_height"] = self.finite_world_mean(self.head_height)
+        log["Task/rise_fraction"] = self.finite_world_mean(self.rho)
+        log["Task/standing_fraction"] = self.finite_world_mean(self.stage_mask["standing"])
         log["Task/assist_force_mean"] = self.assist_force.mean()
         log["Task/seated_timeouts_per_step"] = self._seated_timeouts_since_log / self.cfg.env.log_interval
         self._seated_timeouts_since_log.zero_()
