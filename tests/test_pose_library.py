@@ -297,3 +297,81 @@ def test_load_errors(small, mjm, tmp_path):
     np.savez_compressed(missing_key, meta=np.array(json.dumps(small["meta"])), **arrays)
     with pytest.raises(pl.PoseLibraryError, match="corrupt"):
         pl.PoseLibrary.load(missing_key, mjm)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# make_pose_library.py: the shipped library, the output folder, a failed write
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def generator_calls(small, monkeypatch):
+    """make_pose_library.py with `generate` replaced by a recorder that returns the small library at once."""
+    from sts_gym.scripts import make_pose_library
+
+    calls = []
+
+    def generate(**kwargs):
+        calls.append(kwargs)
+        return small
+
+    monkeypatch.setattr(pl, "generate", generate)
+    return make_pose_library.main, calls
+
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    """A stand-in for the shipped library file, so that no test can touch the real one."""
+    path = tmp_path / "shipped" / "g1_sts_poses.npz"
+    path.parent.mkdir()
+    path.write_bytes(b"the released library")
+    monkeypatch.setattr(pl, "default_library_path", lambda: path)
+    return path
+
+
+def test_make_pose_library_without_out_keeps_the_shipped_library(generator_calls, shipped, capsys):
+    main, calls = generator_calls
+    with pytest.raises(SystemExit) as e:
+        main(["--workers", "1"])
+    assert e.value.code == 2 and not calls
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {shipped} is the shipped pose library: pass --force to replace it, or --out PATH to write " \
+                  "another file"
+    assert shipped.read_bytes() == b"the released library"
+
+
+def test_make_pose_library_force_replaces_the_shipped_library(generator_calls, shipped, mjm):
+    main, calls = generator_calls
+    main(["--workers", "1", "--force", "--no-progress"])
+    assert len(calls) == 1 and len(pl.PoseLibrary.load(shipped, mjm)) == 8
+    assert sorted(p.name for p in shipped.parent.iterdir()) == [shipped.name]
+
+
+def test_make_pose_library_checks_the_output_folder_before_any_work(generator_calls, tmp_path, capsys):
+    main, calls = generator_calls
+    not_a_folder = tmp_path / "notes.txt"
+    not_a_folder.write_text("a file")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(not_a_folder / "poses.npz")])
+    assert e.value.code == 2 and not calls
+    assert capsys.readouterr().err.strip() == (f"error: cannot write the pose library to {not_a_folder / 'poses.npz'}:"
+                                               f" {not_a_folder} is a file, not a folder; pick another --out")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(tmp_path)])
+    assert e.value.code == 2 and not calls and "is a folder" in capsys.readouterr().err
+
+
+class _DiskFullOnWrite:
+    """An array entry whose serialisation fails half-way through the npz, as a full disk would."""
+
+    def __reduce__(self):
+        raise OSError(28, "No space left on device")
+
+
+def test_a_failed_save_leaves_the_old_library_and_no_temporary_file(small, tmp_path):
+    path = tmp_path / "lib.npz"
+    path.write_bytes(b"the previous library")
+    with pytest.raises(OSError, match="No space left"):
+        pl.save_library(dict(small, seat_load=np.array([_DiskFullOnWrite()], dtype=object)), path)
+    assert path.read_bytes() == b"the previous library"
+    assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]

@@ -1,9 +1,11 @@
 """Generate the G1 sit-to-stand IK pose library (seated starts + paired standing references).
 
-    python sts_gym/scripts/make_pose_library.py                       # shipped library: 8 lanes x 3658 poses
+    python sts_gym/scripts/make_pose_library.py --force               # the shipped library: 8 lanes x 3658 poses
     python sts_gym/scripts/make_pose_library.py --seat-heights 0.31 0.42 --poses-per-lane 256 --out /tmp/eval.npz
 
-Deterministic: the same seed and arguments give bitwise-identical arrays whatever --workers is.
+Deterministic: the same seed and arguments give bitwise-identical arrays whatever --workers is. Without --out
+the shipped library is the output, and it is only replaced with --force. The output folder is checked before
+any work; the file is written atomically (a failed run leaves the old one and no temporary file).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -18,6 +21,31 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from sts_gym.sts import pose_library as pl  # noqa: E402
+from sts_gym.utils.errors import UserError  # noqa: E402
+from sts_gym.utils.helpers import exit_on_user_error  # noqa: E402
+
+
+def output_path(out: Path | None, force: bool) -> Path:
+    """Where the library goes: ``out``, else the shipped library, which an existing file there only gets replaced
+    by with ``force``. Raises UserError, before hours of generation, if the file cannot be written there."""
+    shipped = pl.default_library_path()
+    path = shipped if out is None else out
+    if path.resolve() == shipped.resolve() and path.exists() and not force:
+        raise UserError(f"{path} is the shipped pose library: pass --force to replace it, or --out PATH to write "
+                        "another file")
+    if path.is_dir():
+        raise UserError(f"--out {path} is a folder: give a file name, e.g. {path / 'poses.npz'}")
+    nearest = next(folder for folder in path.absolute().parents if folder.exists())
+    if not nearest.is_dir():
+        raise UserError(f"cannot write the pose library to {path}: {nearest} is a file, not a folder; "
+                        "pick another --out")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as e:
+        raise UserError(f"cannot write the pose library to {path}: {e.strerror or e}; pick another --out") from None
+    return path
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -33,10 +61,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--poses-per-lane", type=int, default=pl.DEFAULT_POSES_PER_LANE)
     p.add_argument("--seed", type=int, default=pl.DEFAULT_SEED)
     p.add_argument("--seat-jitter", type=float, default=pl.SEAT_JITTER, help="+- seat-height jitter per pose (m)")
-    p.add_argument("--out", type=Path, default=pl.default_library_path())
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"output file (default: the shipped library, {pl.default_library_path()})")
+    p.add_argument("--force", action="store_true", help="replace the shipped library")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores of the dev machine)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    with exit_on_user_error():
+        out = output_path(args.out, args.force)
 
     t0 = time.time()
     try:
@@ -50,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
-    path = pl.save_library(lib, args.out)
+    path = pl.save_library(lib, out)
     meta = lib["meta"]
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.time() - t0:.0f} s: {meta['total']} poses")
     print(f"rejections (all lanes): {json.dumps(meta['rejections'])}")

@@ -19,7 +19,7 @@ above it (figures: ``paper_chair_lanes.offsets_above_lane0_m``).
 
 Regenerate the shipped library (deterministic from the seed, whatever the worker count)::
 
-    python sts_gym/scripts/make_pose_library.py            # ~29.3k poses, 2 workers
+    python sts_gym/scripts/make_pose_library.py --force    # ~29.3k poses, 2 workers, over the shipped file
 
 Use in the env::
 
@@ -45,6 +45,8 @@ import mujoco
 import numpy as np
 import torch
 
+from sts_gym.utils.checkpoints import atomic_write
+
 __all__ = [
     "FEASIBLE_SEAT_RANGE",
     "GENERATOR_VERSION",
@@ -65,7 +67,7 @@ __all__ = [
 
 GENERATOR_VERSION = 1
 _ROOT = Path(__file__).resolve().parents[2]
-_REGEN_HINT = "regenerate it with `python sts_gym/scripts/make_pose_library.py` (see --help)"
+_REGEN_HINT = "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
 
 H_STAND = 1.3236  # head site height standing straight (paper; our model's zero pose gives the same)
 # Paper lanes: seat-top offsets above lane 0 (g1_29dof_figures.json, paper_chair_lanes.offsets_above_lane0_m).
@@ -852,14 +854,14 @@ def generate(
 
 
 def save_library(lib: dict[str, Any], path: str | Path) -> Path:
-    """Write a generate() result as a compressed npz (arrays + a JSON ``meta`` entry)."""
+    """Write a generate() result as a compressed npz (arrays + a JSON ``meta`` entry), atomically: a failed or
+    killed write leaves the old file and no temporary one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: v for k, v in lib.items() if k != "meta"}
     arrays["lane"] = np.asarray(arrays["lane"]).astype(np.int16)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, meta=np.array(json.dumps(lib["meta"])), **arrays)
-    os.replace(tmp, path)
+    with atomic_write(path) as f:
+        np.savez_compressed(f, meta=np.array(json.dumps(lib["meta"])), **arrays)
     return path
 
 
