@@ -19,6 +19,7 @@ from sts_gym.envs.base.sim import BatchedSim
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.sts.pose_library import read_library_file, save_library
 from sts_gym.utils.helpers import get_args
 from sts_gym.utils.task_registry import task_registry
 
@@ -241,6 +242,26 @@ def test_more_lanes_than_the_library_has(logdir):
     with pytest.raises(ValueError, match=rf"lanes must be in 1\.\.{n}"):
         evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
                        "--load_run", "-1"])
+
+
+@pytest.mark.parametrize("damage, fault", [("garbage", "is corrupt or unreadable"),
+                                           ("nan_seat", "is corrupt: seat_height holds NaN/inf in 1 of")])
+def test_a_corrupt_pose_library_is_one_error_line(logdir, tmp_path, capsys, damage, fault):
+    env_cfg, _ = task_registry.get_cfgs("g1_sts")
+    path = tmp_path / "poses.npz"
+    if damage == "garbage":
+        path.write_bytes(b"not a zip archive" * 10)
+    else:
+        arrays, meta = read_library_file(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
+        arrays["seat_height"][5] = np.nan
+        save_library({**arrays, "meta": meta}, path)
+    with pytest.raises(SystemExit) as e:
+        evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(tmp_path / "eval"),
+                       "--set", f"asset.pose_library={path}"])
+    assert e.value.code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith(f"error: pose library {path} {fault}") and "make_pose_library.py" in line
+    assert not (tmp_path / "eval").exists()
 
 
 def test_ablate_tables_given_runs(cli_runs, tmp_path):

@@ -375,3 +375,43 @@ def test_a_failed_save_leaves_the_old_library_and_no_temporary_file(small, tmp_p
         pl.save_library(dict(small, seat_load=np.array([_DiskFullOnWrite()], dtype=object)), path)
     assert path.read_bytes() == b"the previous library"
     assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]
+
+
+def _with(small: dict, **changes) -> dict:
+    """The small library with some arrays replaced (``meta_<key>`` replaces a meta entry)."""
+    meta = dict(small["meta"], **{k.removeprefix("meta_"): v for k, v in changes.items() if k.startswith("meta_")})
+    return dict(small, **{k: v for k, v in changes.items() if not k.startswith("meta_")}, meta=meta)
+
+
+def _seat(small: dict, pose: int, value: float) -> np.ndarray:
+    seat = small["seat_height"].copy()
+    seat[pose] = value
+    return seat
+
+
+@pytest.mark.parametrize(
+    "change, fault",
+    [
+        (lambda s: {"seat_height": _seat(s, 2, math.nan)}, "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)"),
+        (lambda s: {"seat_height": _seat(s, 3, 5.0)},
+         "seat_height 5.000 m of pose 3 (1 poses in all) lies outside the plausible 0.12-0.43 m"),
+        (lambda s: {"head_height_seated": s["head_height_seated"][:7]},
+         "head_height_seated has shape (7,), expected (8,) (one row per pose of seated_qpos)"),
+        (lambda s: {"head_height_standing": np.full(8, 40.0, np.float32)},
+         "head_height_standing 40.000 m of pose 0 (8 poses in all) lies outside the plausible 0.00-2.65 m"),
+        (lambda s: {"seated_qpos": s["seated_qpos"][:, :35]}, "seated_qpos has shape (8, 35), expected (poses, 36)"),
+        (lambda s: {"standing_qpos": s["standing_qpos"][:6]}, "standing_qpos has shape (6, 36), expected (8, 36)"),
+        (lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)}, "lane ids span 0..5, outside 0..1 (meta lane_heights has 2"),
+        (lambda s: {"lane": np.zeros(8, np.int64)}, "lanes [1] have no poses"),
+        (lambda s: {"meta_lane_heights": [0.3053, math.nan]}, "meta lane_heights [0.3053, nan] are not all finite"),
+        (lambda s: {"meta_lane_heights": [0.3053, 5.0]}, "meta lane_heights [5.0] lie outside the plausible seat tops"),
+    ],
+)
+def test_load_names_the_file_what_is_wrong_and_how_to_regenerate(small, mjm, tmp_path, change, fault):
+    path = pl.save_library(_with(small, **change(small)), tmp_path / "damaged.npz")
+    with pytest.raises(pl.PoseLibraryError) as e:
+        pl.PoseLibrary.load(path, mjm)
+    message = str(e.value)
+    assert message.startswith(f"pose library {path} is corrupt: {fault}")
+    assert message.endswith("regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the "
+                            "shipped one)")

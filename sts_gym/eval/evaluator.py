@@ -39,7 +39,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.eval import metrics
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
-from sts_gym.sts.pose_library import PoseLibrary, generate
+from sts_gym.sts.pose_library import PoseLibrary, generate, read_library_file
 
 SCHEMA = "sts_gym.evaluation/1"
 NOTES = (
@@ -500,13 +500,9 @@ def evaluate(
 
 
 def _library_lanes(path: Path) -> int:
-    """Number of lanes of a pose-library file (its meta only; the env validates the file when it loads it)."""
-    from sts_gym.sts.pose_library import PoseLibraryError
-
-    if not path.is_file():
-        raise PoseLibraryError(f"pose library not found: {path} (cfg.asset.pose_library)")
-    with np.load(path, allow_pickle=False) as z:
-        return len(json.loads(str(z["meta"]))["lane_heights"])
+    """Number of lanes of a pose-library file (PoseLibraryError if it cannot be read; the env validates the rest
+    when it loads it)."""
+    return len(read_library_file(path)[1]["lane_heights"])
 
 
 # ==============================================================================================================

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 
 from sts_gym.utils.checkpoints import atomic_write
+from sts_gym.utils.errors import UserError
 
 __all__ = [
     "FEASIBLE_SEAT_RANGE",
@@ -55,6 +56,7 @@ __all__ = [
     "LANE_OFFSETS",
     "PoseLibrary",
     "PoseLibraryError",
+    "read_library_file",
     "check_seat_heights",
     "default_lane_heights",
     "default_library_path",
@@ -112,7 +114,7 @@ REJECT_REASONS = (
 )
 
 
-class PoseLibraryError(RuntimeError):
+class PoseLibraryError(UserError, RuntimeError):
     """A pose-library file is missing, corrupt, stale or made for another robot model."""
 
 
@@ -870,6 +872,92 @@ def save_library(lib: dict[str, Any], path: str | Path) -> Path:
 # ==============================================================================================================
 
 _REQUIRED = ("seated_qpos", "standing_qpos", "lane", "seat_height", "head_height_seated", "meta")
+_PER_POSE_FIELDS = ("lane", "seat_height", "head_height_seated", "head_height_standing", "seat_load")
+_FINITE_FIELDS = ("seated_qpos", "standing_qpos", "seat_height", "head_height_seated", "head_height_standing")
+# What a loaded library may hold: the generator's seat tops (float32 round-off allowed), heads above the floor
+# and below twice the standing height.
+_PLAUSIBLE_SEAT = (FEASIBLE_SEAT_RANGE[0] - 1e-5, FEASIBLE_SEAT_RANGE[1] + 1e-5)
+_PLAUSIBLE_HEAD = (0.0, 2.0 * H_STAND)
+
+
+def read_library_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays and the JSON meta of a pose-library file, with its lane heights checked (values and shapes of
+    the arrays are `PoseLibrary.load`'s to check); PoseLibraryError if it is missing, unreadable or not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise PoseLibraryError(f"pose library not found: {path}; {_REGEN_HINT}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in _REQUIRED if k not in z.files]
+            if missing:
+                raise PoseLibraryError(f"pose library {path} is corrupt (missing {missing}); {_REGEN_HINT}")
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta")))
+    except PoseLibraryError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, KeyError) as e:
+        raise PoseLibraryError(f"pose library {path} is corrupt or unreadable ({e}); {_REGEN_HINT}") from e
+    if not isinstance(meta, dict) or meta.get("format") != "sts_gym pose library":
+        raise PoseLibraryError(f"{path} is not an sts_gym pose library; {_REGEN_HINT}")
+    problem = _lane_heights_problem(meta.get("lane_heights"))
+    if problem:
+        raise PoseLibraryError(f"pose library {path} is corrupt: {problem}; {_REGEN_HINT}")
+    return arrays, meta
+
+
+def _outside(values: np.ndarray, plausible: tuple[float, float]) -> np.ndarray:
+    return np.flatnonzero((values < plausible[0]) | (values > plausible[1]))
+
+
+def _lane_heights_problem(lane_heights: Any) -> str | None:
+    """What is wrong with the meta's nominal seat top per lane, or None."""
+    if not isinstance(lane_heights, list) or not lane_heights:
+        return f"meta lane_heights is {lane_heights!r}, expected a list of seat tops (m), one per lane"
+    if not all(isinstance(h, (int, float)) and not isinstance(h, bool) and math.isfinite(h) for h in lane_heights):
+        return f"meta lane_heights {lane_heights} are not all finite numbers"
+    out = _outside(np.asarray(lane_heights, dtype=np.float64), _PLAUSIBLE_SEAT)
+    if out.size:
+        return (f"meta lane_heights {[lane_heights[i] for i in out]} lie outside the plausible seat tops "
+                f"{FEASIBLE_SEAT_RANGE[0]:.2f}-{FEASIBLE_SEAT_RANGE[1]:.2f} m")
+    return None
+
+
+def _arrays_problem(arrays: dict[str, np.ndarray], num_lanes: int, nq: int) -> str | None:
+    """What is wrong with the shapes and values of a library's arrays (for a model with ``nq``), or None."""
+    for name, a in arrays.items():
+        if not np.issubdtype(a.dtype, np.number):
+            return f"{name} has dtype {a.dtype}, expected numbers"
+    seated = arrays["seated_qpos"]
+    if seated.ndim != 2 or seated.shape[0] == 0 or seated.shape[1] != nq:
+        return f"seated_qpos has shape {seated.shape}, expected (poses, {nq}) with at least one pose"
+    num_poses = seated.shape[0]
+    expected = {"standing_qpos": (num_poses, nq), **{name: (num_poses,) for name in _PER_POSE_FIELDS}}
+    for name, shape in expected.items():
+        if name in arrays and arrays[name].shape != shape:
+            return f"{name} has shape {arrays[name].shape}, expected {shape} (one row per pose of seated_qpos)"
+    lane = arrays["lane"]
+    if not np.issubdtype(lane.dtype, np.integer):
+        return f"lane has dtype {lane.dtype}, expected integer lane ids"
+    if lane.min() < 0 or lane.max() >= num_lanes:
+        return (f"lane ids span {lane.min()}..{lane.max()}, outside 0..{num_lanes - 1} (meta lane_heights has "
+                f"{num_lanes} lanes)")
+    empty = np.flatnonzero(np.bincount(lane, minlength=num_lanes) == 0)
+    if empty.size:
+        return f"lanes {empty.tolist()} have no poses"
+    for name in _FINITE_FIELDS:
+        if name in arrays:
+            bad = np.flatnonzero(~np.isfinite(arrays[name]).reshape(num_poses, -1).all(axis=1))
+            if bad.size:
+                return f"{name} holds NaN/inf in {bad.size} of {num_poses} poses (the first: pose {bad[0]})"
+    plausible = {"seat_height": _PLAUSIBLE_SEAT, "head_height_seated": _PLAUSIBLE_HEAD,
+                 "head_height_standing": _PLAUSIBLE_HEAD}
+    for name, (lo, hi) in plausible.items():
+        if name in arrays:
+            out = _outside(arrays[name], (lo, hi))
+            if out.size:
+                return (f"{name} {arrays[name][out[0]]:.3f} m of pose {out[0]} ({out.size} poses in all) lies "
+                        f"outside the plausible {max(lo, 0.0):.2f}-{hi:.2f} m")
+    return None
 
 
 class PoseLibrary:
@@ -949,21 +1037,7 @@ class PoseLibrary:
     def load(cls, path: str | Path, mjm: mujoco.MjModel, device: str | torch.device = "cpu") -> PoseLibrary:
         """Load and validate a library file against the robot model ``mjm`` (PoseLibraryError if unusable)."""
         path = Path(path)
-        if not path.is_file():
-            raise PoseLibraryError(f"pose library not found: {path}; {_REGEN_HINT}")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                missing = [k for k in _REQUIRED if k not in z.files]
-                if missing:
-                    raise PoseLibraryError(f"pose library {path} is corrupt (missing {missing}); {_REGEN_HINT}")
-                arrays = {k: z[k] for k in z.files}
-            meta = json.loads(str(arrays["meta"]))
-        except PoseLibraryError:
-            raise
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, KeyError) as e:
-            raise PoseLibraryError(f"pose library {path} is corrupt or unreadable ({e}); {_REGEN_HINT}") from e
-        if not isinstance(meta, dict) or meta.get("format") != "sts_gym pose library":
-            raise PoseLibraryError(f"{path} is not an sts_gym pose library; {_REGEN_HINT}")
+        arrays, meta = read_library_file(path)
         version = meta.get("generator_version")
         if version != GENERATOR_VERSION:
             raise PoseLibraryError(
@@ -976,23 +1050,9 @@ class PoseLibrary:
                 f"pose library {path} was made for another robot model (fingerprint {meta.get('model_fingerprint')}, "
                 f"nq {meta.get('nq')}; this model: {fp}, nq {mjm.nq}); {_REGEN_HINT}"
             )
-        P = arrays["seated_qpos"].shape[0]
-        lanes = np.asarray(arrays["lane"]).astype(np.int64)
-        L = len(meta.get("lane_heights", []))
-        ok = (
-            arrays["seated_qpos"].shape == (P, mjm.nq)
-            and arrays["standing_qpos"].shape == (P, mjm.nq)
-            and all(np.asarray(arrays[k]).shape == (P,) for k in ("lane", "seat_height", "head_height_seated"))
-            and P > 0
-            and L > 0
-            and lanes.min() >= 0
-            and lanes.max() < L
-            and np.all(np.bincount(lanes, minlength=L) > 0)
-            and np.isfinite(arrays["seated_qpos"]).all()
-            and np.isfinite(arrays["standing_qpos"]).all()
-        )
-        if not ok:
-            raise PoseLibraryError(f"pose library {path} is corrupt (inconsistent arrays); {_REGEN_HINT}")
+        problem = _arrays_problem(arrays, len(meta["lane_heights"]), mjm.nq)
+        if problem:
+            raise PoseLibraryError(f"pose library {path} is corrupt: {problem}; {_REGEN_HINT}")
         return cls.from_arrays({**arrays, "meta": meta}, device=device)
 
     def to(self, device: str | torch.device) -> PoseLibrary:
