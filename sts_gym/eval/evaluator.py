@@ -40,6 +40,7 @@ from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.eval import metrics
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.pose_library import PoseLibrary, generate, read_library_file
+from sts_gym.utils.progress import progress_bar
 
 SCHEMA = "sts_gym.evaluation/1"
 NOTES = (
@@ -215,12 +216,13 @@ def assign_poses(library: PoseLibrary, lanes: Tensor, seed: int) -> EnumeratedPo
 
 
 def library_for_seat_heights(
-    seat_heights: list[float], poses_per_lane: int, seed: int, device: str, workers: int = 2
-):
+    seat_heights: list[float], poses_per_lane: int, seed: int, device: str, workers: int = 2,
+    progress: bool | None = False,
+) -> PoseLibrary:
     """A pose library with one lane per given seat height, drawn by the IK generator (no seat jitter)."""
     arrays = generate(
         [float(h) for h in seat_heights], poses_per_lane=poses_per_lane, seed=seed, workers=workers,
-        progress=False, seat_jitter=0.0,
+        progress=progress, seat_jitter=0.0,
     )
     return PoseLibrary.from_arrays(arrays, device=device)
 
@@ -310,25 +312,29 @@ def write_result(
 
 
 def run_trials(env, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
-               early_exit_interval: int = 50) -> TrialAccumulator:
+               early_exit_interval: int = 50, progress: bool | None = None) -> TrialAccumulator:
     """Reset every env and roll `policy` for `protocol.steps` steps (earlier if every trial has fallen).
 
-    Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf.
+    Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf. `progress`: a bar of
+    the steps done (None: only when stdout is a terminal).
     """
     with torch.no_grad():
         obs = env.reset()
         acc = TrialAccumulator(env, protocol, trace_envs)
         watch = NonFiniteWatch(env)
         env.step_observers.append(acc.record)
+        bar = progress_bar(total=protocol.steps, desc="evaluation", unit="step", show=progress)
         try:
             for t in range(protocol.steps):
                 obs, _, _, _ = env.step(policy(obs))
                 watch.record(env)
+                bar.update()
                 if early_exit_interval and (t + 1) % early_exit_interval == 0:
                     watch.check()
                     if bool(acc.all_finished):
                         break
         finally:
+            bar.close()
             env.step_observers.remove(acc.record)
         watch.check()
     return acc
@@ -350,6 +356,7 @@ def evaluate(
     logdir: str | None = None,
     early_exit: bool = True,
     overrides: list[str] | None = None,
+    progress: bool | None = None,
 ) -> EvalResult:
     """Evaluate one checkpoint with the paper's protocol in a freshly built env (num_envs = lanes x resets).
 
@@ -362,6 +369,7 @@ def evaluate(
         trace: "none", "lanes" (full time series of the first trial of each lane, for figures) or "all".
         early_exit: stop stepping once every trial has ended (False: always run `protocol.steps`, for timing).
         overrides: `--set KEY=VALUE` config overrides (e.g. the joint friction a checkpoint was trained with).
+        progress: a bar of the rollout's steps (None: only when stdout is a terminal).
     """
     import sts_gym.envs  # noqa: F401  (registers the tasks)
     from sts_gym.utils.helpers import apply_overrides, get_args, random_seed, resolve_device
@@ -396,7 +404,8 @@ def evaluate(
             raise ValueError("seat_heights is empty")
         num_lanes = len(seat_heights)
         t_gen = time.perf_counter()
-        library = library_for_seat_heights(seat_heights, resets, seed, resolve_device(device), generator_workers)
+        library = library_for_seat_heights(seat_heights, resets, seed, resolve_device(device), generator_workers,
+                                           progress)
         gen_s = time.perf_counter() - t_gen
     else:
         available = _library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
@@ -426,7 +435,8 @@ def evaluate(
         trace_envs = torch.arange(env.num_envs, device=env.device)
 
     t_roll = time.perf_counter()
-    acc = run_trials(env, policy, protocol, trace_envs, early_exit_interval=50 if early_exit else 0)
+    acc = run_trials(env, policy, protocol, trace_envs, early_exit_interval=50 if early_exit else 0,
+                     progress=progress)
     if str(env.device).startswith("cuda"):
         torch.cuda.synchronize()
     roll_s = time.perf_counter() - t_roll
@@ -521,6 +531,8 @@ def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     g.add_argument("--backend", choices=("warp", "mujoco"), default="warp",
                    help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads")
     g.add_argument("--out", type=str, default=None, help="output folder (default: <run>/evaluation)")
+    g.add_argument("--no-progress", dest="no_progress", action="store_true",
+                   help="no progress bar of the rollout (there is none unless stdout is a terminal)")
     return parser
 
 

@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> dict:
         label, removed = VARIANTS[v]
         print(f"[ablate] evaluating {v}: {ckpt}", flush=True)
         res = evaluate(ckpt, task=args.task, lanes=args.lanes, resets=resets, seat_heights=args.seat_heights,
-                       protocol=Protocol(steps=args.steps), backend=args.backend, device=args.device, seed=seed)
+                       protocol=Protocol(steps=args.steps), backend=args.backend, device=args.device, seed=seed,
+                       progress=False if args.no_progress else None)
         results[v] = {"run": str(runs[v]), "removed_component": removed, **res.to_json(label)}
         rows[label if v == "full" else f"{label} (no {removed})"] = res.overall
     table = metrics.markdown_table(rows)

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import torch
 
+from sts_gym.utils.progress import progress_bar
+
 
 def _sync(device: str) -> None:
     if device.startswith("cuda"):
@@ -176,7 +178,7 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=None)
     p.add_argument("--device", default=None, help="default: cuda:0 if available, else cpu")
@@ -184,8 +186,10 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--ppo-iterations", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path("benchmark.json"))
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar over the sizes (there is none unless stdout is a terminal)")
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     device = a.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     cuda = device.startswith("cuda")
     sizes = a.num_envs or ([1024, 4096, 8192, 16384] if cuda else [4, 16])
@@ -196,15 +200,19 @@ def main() -> None:
         print(json.dumps(measure(sizes[0], device, steps, a.repeats, a.ppo_iterations)))
         return
     rows = []
-    for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
-        cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps", str(steps),
-               "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            print(res.stdout[-2000:], res.stderr[-4000:], file=sys.stderr)
-            raise SystemExit(f"benchmark at num_envs={n} failed (exit {res.returncode})")
-        rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
-        print(f"num_envs={n}: {rows[-1]['train_steps_per_s']:,.0f} env-steps/s training", flush=True)
+    with progress_bar(total=len(sizes), desc="benchmark", unit="size", show=False if a.no_progress else None) as bar:
+        for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
+            bar.set_postfix(num_envs=n)
+            cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps",
+                   str(steps), "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode != 0:
+                print(res.stdout[-2000:], res.stderr[-4000:], file=sys.stderr)
+                raise SystemExit(f"benchmark at num_envs={n} failed (exit {res.returncode})")
+            rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+            bar.write(f"num_envs={n}: {rows[-1]['train_steps_per_s']:,.0f} env-steps/s training")  # not across the bar
+            sys.stdout.flush()
+            bar.update()
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items())
         print(f"num_envs={r['num_envs']} ms per step by stage (synchronised): {stages}")

@@ -91,6 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
             trace="lanes" if args.figures else "none",
             logdir=args.logdir,
             overrides=args.overrides,
+            progress=False if args.no_progress else None,
         )
         out = Path(args.out) if args.out else ckpt.parent / "evaluation"
         stem = output_stem(args)

@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> None:
                    help=f"output file (default: the shipped library, {pl.default_library_path()})")
     p.add_argument("--force", action="store_true", help="replace the shipped library")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores of the dev machine)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless stdout is a "
+                   "terminal)")
     args = p.parse_args(argv)
     with exit_on_user_error():
         out = output_path(args.out, args.force)
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
             poses_per_lane=args.poses_per_lane,
             seed=args.seed,
             workers=args.workers,
-            progress=not args.no_progress,
+            progress=False if args.no_progress else None,
             seat_jitter=args.seat_jitter,
         )
     except ValueError as e:

@@ -47,6 +47,7 @@ import torch
 
 from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.errors import UserError
+from sts_gym.utils.progress import progress_bar
 
 __all__ = [
     "FEASIBLE_SEAT_RANGE",
@@ -696,7 +697,7 @@ def generate(
     seed: int = DEFAULT_SEED,
     workers: int = 2,
     mjm_path: str | Path | None = None,
-    progress: bool = True,
+    progress: bool | None = None,
     seat_jitter: float = SEAT_JITTER,
 ) -> dict[str, Any]:
     """Generate ``poses_per_lane`` validated seated poses (+ paired standing references) per seat height.
@@ -705,6 +706,7 @@ def generate(
     nominal height + U(-seat_jitter, seat_jitter). Any height in ``FEASIBLE_SEAT_RANGE`` works (unseen chairs
     for evaluation: e.g. ``generate([0.31, 0.42], 64, seed=1, seat_jitter=0.0)``); others raise ValueError
     before any work. Deterministic: same arguments -> bitwise-identical arrays, whatever ``workers``.
+    ``progress``: a bar of the poses done (None: only when stdout is a terminal, see `progress_bar`).
 
     Returns a dict of numpy arrays (``seated_qpos``, ``standing_qpos`` (P, nq) float32, ``lane`` (P,) int64,
     ``seat_height``, ``head_height_seated``, ``head_height_standing``, ``seat_load`` (P,) float32) and ``meta``.
@@ -734,11 +736,7 @@ def generate(
         seat_load=np.zeros(P, np.float32),
     )
     rejects = [Counter() for _ in heights]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=P, desc="pose library", unit="pose", smoothing=0.05)
+    bar = progress_bar(total=P, desc="pose library", unit="pose", show=progress, smoothing=0.05)
 
     def collect(res):
         hi, start, out, rej = res
@@ -752,8 +750,7 @@ def generate(
         arrays["head_height_seated"][sl] = out["head_seated"]
         arrays["head_height_standing"][sl] = out["head_standing"]
         arrays["seat_load"][sl] = out["seat_load"]
-        if bar is not None:
-            bar.update(len(out["seat"]))
+        bar.update(len(out["seat"]))
 
     workers = max(1, int(workers))
     try:
@@ -785,8 +782,7 @@ def generate(
                     else:
                         os.environ[k] = v
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
 
     rise = H_STAND - arrays["head_height_seated"].astype(np.float64)
     per_lane = []
