@@ -392,7 +392,8 @@ def _seat(small: dict, pose: int, value: float) -> np.ndarray:
 @pytest.mark.parametrize(
     "change, fault",
     [
-        (lambda s: {"seat_height": _seat(s, 2, math.nan)}, "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)"),
+        (lambda s: {"seat_height": _seat(s, 2, math.nan)},
+         "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)"),
         (lambda s: {"seat_height": _seat(s, 3, 5.0)},
          "seat_height 5.000 m of pose 3 (1 poses in all) lies outside the plausible 0.12-0.43 m"),
         (lambda s: {"head_height_seated": s["head_height_seated"][:7]},
@@ -401,7 +402,8 @@ def _seat(small: dict, pose: int, value: float) -> np.ndarray:
          "head_height_standing 40.000 m of pose 0 (8 poses in all) lies outside the plausible 0.00-2.65 m"),
         (lambda s: {"seated_qpos": s["seated_qpos"][:, :35]}, "seated_qpos has shape (8, 35), expected (poses, 36)"),
         (lambda s: {"standing_qpos": s["standing_qpos"][:6]}, "standing_qpos has shape (6, 36), expected (8, 36)"),
-        (lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)}, "lane ids span 0..5, outside 0..1 (meta lane_heights has 2"),
+        (lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)},
+         "lane ids span 0..5, outside 0..1 (meta lane_heights has 2"),
         (lambda s: {"lane": np.zeros(8, np.int64)}, "lanes [1] have no poses"),
         (lambda s: {"meta_lane_heights": [0.3053, math.nan]}, "meta lane_heights [0.3053, nan] are not all finite"),
         (lambda s: {"meta_lane_heights": [0.3053, 5.0]}, "meta lane_heights [5.0] lie outside the plausible seat tops"),

@@ -91,7 +91,8 @@ class RolloutRenderer:
         except Exception as e:  # no GL context at all
             raise GLBackendError(
                 f"MuJoCo could not open an offscreen GL context with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} "
-                f"({' '.join(str(e).split())}); {INSTALL_HINT}; or render nothing (play.py --no-video, evaluate.py without --figures)"
+                f"({' '.join(str(e).split())}); {INSTALL_HINT}; or render nothing (play.py --no-video, evaluate.py "
+                "without --figures)"
             ) from e
 
     def frame(self, qpos, seat_top: float):
