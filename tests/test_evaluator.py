@@ -6,25 +6,22 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sts_gym.utils.render import select_gl_backend
+import numpy as np
+import pytest
+import torch
 
-select_gl_backend()  # before mujoco is imported (figures render offscreen)
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-import torch  # noqa: E402
-
-import sts_gym.envs  # noqa: E402,F401
-from sts_gym import STS_GYM_ROOT  # noqa: E402
-from sts_gym.eval import metrics  # noqa: E402
-from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate  # noqa: E402
-from sts_gym.eval.mujoco_c import MujocoCSim  # noqa: E402
-from sts_gym.envs.base.sim import BatchedSim  # noqa: E402
-from sts_gym.scripts.evaluate import main as evaluate_main  # noqa: E402
-from sts_gym.scripts.train import train  # noqa: E402
-from sts_gym.sts.cop import capture_point, point_in_support_polygon  # noqa: E402
-from sts_gym.utils.helpers import get_args  # noqa: E402
-from sts_gym.utils.task_registry import task_registry  # noqa: E402
+import sts_gym.envs  # noqa: F401
+from sts_gym import STS_GYM_ROOT
+from sts_gym.eval import metrics
+from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate
+from sts_gym.eval.mujoco_c import MujocoCSim
+from sts_gym.envs.base.sim import BatchedSim
+from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.scripts.train import train
+from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.sts.pose_library import read_library_file, save_library
+from sts_gym.utils.helpers import get_args
+from sts_gym.utils.task_registry import task_registry
 
 STEPS = 30
 SMALL = ["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", str(STEPS), "--seed", "5"]
@@ -132,13 +129,10 @@ def _seated_dof(r):
     return r.env_info["seated_qpos"][:, r.env_info["qpos_idx"]]
 
 
-def test_figures_of_a_rollout(traced, tmp_path):
+def test_figures_of_a_rollout(traced, tmp_path, offscreen_gl):
     from sts_gym.eval import figures
 
-    try:
-        paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
-    except RuntimeError as e:  # mujoco was imported by an earlier test file without an offscreen GL backend
-        pytest.skip(f"no offscreen rendering in this process: {e}")
+    paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
     for name in ("pitch_joints", "cop_locus", "stop_motion", "video"):
         assert (tmp_path / paths[name].rsplit("/", 1)[-1]).stat().st_size > 1000, name
     assert paths["trial"]["lane"] in (0, 1)
@@ -251,6 +245,26 @@ def test_more_lanes_than_the_library_has(logdir):
     with pytest.raises(ValueError, match=rf"lanes must be in 1\.\.{n}"):
         evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
                        "--load_run", "-1"])
+
+
+@pytest.mark.parametrize("damage, fault", [("garbage", "is corrupt or unreadable"),
+                                           ("nan_seat", "is corrupt: seat_height holds NaN/inf in 1 of")])
+def test_a_corrupt_pose_library_is_one_error_line(logdir, tmp_path, capsys, damage, fault):
+    env_cfg, _ = task_registry.get_cfgs("g1_sts")
+    path = tmp_path / "poses.npz"
+    if damage == "garbage":
+        path.write_bytes(b"not a zip archive" * 10)
+    else:
+        arrays, meta = read_library_file(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
+        arrays["seat_height"][5] = np.nan
+        save_library({**arrays, "meta": meta}, path)
+    with pytest.raises(SystemExit) as e:
+        evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(tmp_path / "eval"),
+                       "--set", f"asset.pose_library={path}"])
+    assert e.value.code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith(f"error: pose library {path} {fault}") and "make_pose_library.py" in line
+    assert not (tmp_path / "eval").exists()
 
 
 def test_ablate_tables_given_runs(cli_runs, tmp_path):

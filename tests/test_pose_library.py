@@ -297,3 +297,123 @@ def test_load_errors(small, mjm, tmp_path):
     np.savez_compressed(missing_key, meta=np.array(json.dumps(small["meta"])), **arrays)
     with pytest.raises(pl.PoseLibraryError, match="corrupt"):
         pl.PoseLibrary.load(missing_key, mjm)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# make_pose_library.py: the shipped library, the output folder, a failed write
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def generator_calls(small, monkeypatch):
+    """make_pose_library.py with `generate` replaced by a recorder that returns the small library at once."""
+    from sts_gym.scripts import make_pose_library
+
+    calls = []
+
+    def generate(**kwargs):
+        calls.append(kwargs)
+        return small
+
+    monkeypatch.setattr(pl, "generate", generate)
+    return make_pose_library.main, calls
+
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    """A stand-in for the shipped library file, so that no test can touch the real one."""
+    path = tmp_path / "shipped" / "g1_sts_poses.npz"
+    path.parent.mkdir()
+    path.write_bytes(b"the released library")
+    monkeypatch.setattr(pl, "default_library_path", lambda: path)
+    return path
+
+
+def test_make_pose_library_without_out_keeps_the_shipped_library(generator_calls, shipped, capsys):
+    main, calls = generator_calls
+    with pytest.raises(SystemExit) as e:
+        main(["--workers", "1"])
+    assert e.value.code == 2 and not calls
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {shipped} is the shipped pose library: pass --force to replace it, or --out PATH to write " \
+                  "another file"
+    assert shipped.read_bytes() == b"the released library"
+
+
+def test_make_pose_library_force_replaces_the_shipped_library(generator_calls, shipped, mjm):
+    main, calls = generator_calls
+    main(["--workers", "1", "--force", "--no-progress"])
+    assert len(calls) == 1 and len(pl.PoseLibrary.load(shipped, mjm)) == 8
+    assert sorted(p.name for p in shipped.parent.iterdir()) == [shipped.name]
+
+
+def test_make_pose_library_checks_the_output_folder_before_any_work(generator_calls, tmp_path, capsys):
+    main, calls = generator_calls
+    not_a_folder = tmp_path / "notes.txt"
+    not_a_folder.write_text("a file")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(not_a_folder / "poses.npz")])
+    assert e.value.code == 2 and not calls
+    assert capsys.readouterr().err.strip() == (f"error: cannot write the pose library to {not_a_folder / 'poses.npz'}:"
+                                               f" {not_a_folder} is a file, not a folder; pick another --out")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(tmp_path)])
+    assert e.value.code == 2 and not calls and "is a folder" in capsys.readouterr().err
+
+
+class _DiskFullOnWrite:
+    """An array entry whose serialisation fails half-way through the npz, as a full disk would."""
+
+    def __reduce__(self):
+        raise OSError(28, "No space left on device")
+
+
+def test_a_failed_save_leaves_the_old_library_and_no_temporary_file(small, tmp_path):
+    path = tmp_path / "lib.npz"
+    path.write_bytes(b"the previous library")
+    with pytest.raises(OSError, match="No space left"):
+        pl.save_library(dict(small, seat_load=np.array([_DiskFullOnWrite()], dtype=object)), path)
+    assert path.read_bytes() == b"the previous library"
+    assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]
+
+
+def _with(small: dict, **changes) -> dict:
+    """The small library with some arrays replaced (``meta_<key>`` replaces a meta entry)."""
+    meta = dict(small["meta"], **{k.removeprefix("meta_"): v for k, v in changes.items() if k.startswith("meta_")})
+    return dict(small, **{k: v for k, v in changes.items() if not k.startswith("meta_")}, meta=meta)
+
+
+def _seat(small: dict, pose: int, value: float) -> np.ndarray:
+    seat = small["seat_height"].copy()
+    seat[pose] = value
+    return seat
+
+
+@pytest.mark.parametrize(
+    "change, fault",
+    [
+        (lambda s: {"seat_height": _seat(s, 2, math.nan)},
+         "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)"),
+        (lambda s: {"seat_height": _seat(s, 3, 5.0)},
+         "seat_height 5.000 m of pose 3 (1 poses in all) lies outside the plausible 0.12-0.43 m"),
+        (lambda s: {"head_height_seated": s["head_height_seated"][:7]},
+         "head_height_seated has shape (7,), expected (8,) (one row per pose of seated_qpos)"),
+        (lambda s: {"head_height_standing": np.full(8, 40.0, np.float32)},
+         "head_height_standing 40.000 m of pose 0 (8 poses in all) lies outside the plausible 0.00-2.65 m"),
+        (lambda s: {"seated_qpos": s["seated_qpos"][:, :35]}, "seated_qpos has shape (8, 35), expected (poses, 36)"),
+        (lambda s: {"standing_qpos": s["standing_qpos"][:6]}, "standing_qpos has shape (6, 36), expected (8, 36)"),
+        (lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)},
+         "lane ids span 0..5, outside 0..1 (meta lane_heights has 2"),
+        (lambda s: {"lane": np.zeros(8, np.int64)}, "lanes [1] have no poses"),
+        (lambda s: {"meta_lane_heights": [0.3053, math.nan]}, "meta lane_heights [0.3053, nan] are not all finite"),
+        (lambda s: {"meta_lane_heights": [0.3053, 5.0]}, "meta lane_heights [5.0] lie outside the plausible seat tops"),
+    ],
+)
+def test_load_names_the_file_what_is_wrong_and_how_to_regenerate(small, mjm, tmp_path, change, fault):
+    path = pl.save_library(_with(small, **change(small)), tmp_path / "damaged.npz")
+    with pytest.raises(pl.PoseLibraryError) as e:
+        pl.PoseLibrary.load(path, mjm)
+    message = str(e.value)
+    assert message.startswith(f"pose library {path} is corrupt: {fault}")
+    assert message.endswith("regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the "
+                            "shipped one)")

@@ -13,13 +13,14 @@ import argparse
 import os
 from pathlib import Path
 
-from sts_gym.utils.render import select_gl_backend
+from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 
 select_gl_backend()  # must precede the first `import mujoco`
 
 import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
+from sts_gym.envs.base.humanoid import NonFiniteWatch  # noqa: E402
 from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
@@ -42,6 +43,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def play(args: argparse.Namespace) -> dict:
+    if not args.no_video:
+        require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[play] checkpoint: {ckpt}")
@@ -66,11 +69,14 @@ def play(args: argparse.Namespace) -> dict:
 
     policy = runner.get_inference_policy(env.device)
     obs = env.reset()
+    watch = NonFiniteWatch(env)
     steps = int(round(args.seconds / env.dt))
     qpos, head = [], []
     with torch.inference_mode():
         for _ in range(steps):
             obs, _, dones, _ = env.step(policy(obs))
+            watch.record(env)
+            watch.check()  # the loop syncs every step anyway
             qpos.append(env.sim.qpos[0].cpu().numpy().copy())
             head.append(float(env.head_height[0]))
             if bool(dones[0]):
