@@ -422,7 +422,7 @@ def get_args(argv: list[str] | None = None, description: str = "sts_gym") -> arg
 _RUNNER_ARG_FIELDS = (
     "max_iterations", "experiment_name", "run_name", "load_run", "checkpoint", "save_interval", "max_minutes",
 )
-TRAIN_OVERRIDE_PREFIX = "train."
+TRAIN_OVERRIDE_SECTION = "train"  # --set train.<path>=... addresses the train config
 
 
 class ConfigOverrideError(UserError, ValueError):
@@ -465,7 +465,7 @@ def apply_overrides(env_cfg: Any | None, train_cfg: Any | None, overrides: list[
     """Apply ``--set`` overrides: ``train.``-prefixed keys go to the train config, the others to the env config."""
     for text in overrides:
         path, value = parse_override(text)
-        if path[0] + "." == TRAIN_OVERRIDE_PREFIX:
+        if path[0] == TRAIN_OVERRIDE_SECTION:
             if train_cfg is not None:
                 apply_override(train_cfg, path[1:], value, text)
         elif env_cfg is not None:

@@ -206,8 +206,15 @@ class Humanoid(BaseTask):
             | (self.trunk_pitch.abs() > t.abs_pitch_above)
             | self.nonfinite_buf
         )
+        task_failed = self.task_terminations()
+        if task_failed is not None:
+            self.terminated_buf = self.terminated_buf | task_failed
         self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) & ~self.nonfinite_buf
         self.reset_buf = self.terminated_buf | self.time_out_buf
+
+    def task_terminations(self) -> torch.Tensor | None:
+        """Hook: (N,) bool, the task's own failures this step (ended without bootstrapping); None = none."""
+        return None
 
     def finite_world_mean(self, x: torch.Tensor) -> torch.Tensor:
         """Mean of (N,) `x` over the worlds that are finite this step (one NaN world would make the mean NaN)."""

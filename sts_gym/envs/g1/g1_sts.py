@@ -114,6 +114,8 @@ class G1Sts(Humanoid):
         ramp = self.cfg.assist.ramp_out_after_standing_s
         self.assist_ramp_steps = None if ramp is None else max(int(round(ramp / dt)), 1)
         self.assist_scale = torch.ones(n, device=dev)  # the fraction of this env's F_max acting now
+        # With the ramp-out, the gate counts only episodes that end with no assist acting.
+        self.gate_needs_unassisted_end = self.assist_ramp_steps is not None and bool(self.cfg.assist.enabled)
         self._never = self.max_episode_length + 1  # first_standing_step of an env that has not stood yet
         self.first_standing_step = torch.full((n,), self._never, dtype=torch.long, device=dev)
         timeout = self.cfg.termination.seated_timeout_s
@@ -252,14 +254,13 @@ class G1Sts(Humanoid):
         """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing", "risen")."""
         return dict(zip(STAGES, self.stage_gates.unbind(dim=1)))
 
-    def check_termination(self) -> None:
-        super().check_termination()
+    def task_terminations(self) -> torch.Tensor | None:
+        """Still seated `termination.seated_timeout_s` into the episode: a failed attempt."""
         if self.seated_timeout_steps is None:
-            return
+            return None
         self.seated_timeout_buf = self.rise_low & (self.episode_length_buf >= self.seated_timeout_steps)
         self._seated_timeouts_since_log += self.seated_timeout_buf.sum()
-        self.terminated_buf = self.terminated_buf | self.seated_timeout_buf
-        self.reset_buf = self.terminated_buf | self.time_out_buf
+        return self.seated_timeout_buf
 
     def reward_weights(self) -> torch.Tensor:
         return self.stage_gates[:, self._reward_stage_idx]
@@ -273,9 +274,7 @@ class G1Sts(Humanoid):
         cur = self.curriculum
         cur.record_head_height(self.head_height)
         if not self.evaluation:  # the protocol runs at the checkpoint's beta_max throughout
-            certified = None if self.assist_ramp_steps is None or not self.cfg.assist.enabled else (
-                self.assist_scale == 0.0)
-            cur.update(self.reset_buf, certified)
+            cur.update(self.reset_buf, (self.assist_scale == 0.0) if self.gate_needs_unassisted_end else None)
         self.beta_max.copy_(cur.beta_max)
 
     def privileged_observations(self) -> torch.Tensor:
