@@ -32,6 +32,7 @@ def set_state(env, qpos: torch.Tensor, qvel: torch.Tensor | None = None) -> None
     """Put every world into a crafted state and recompute everything the rewards read."""
     env.sim.qpos.copy_(qpos)
     env.sim.qvel.copy_(torch.zeros_like(env.sim.qvel) if qvel is None else qvel)
+    env.sim.ctrl.copy_(qpos[:, env.qpos_idx])  # the servos hold the crafted pose
     env.sim.forward()
     env.compute_derived()
 
@@ -76,13 +77,29 @@ def test_step_runs_and_stays_finite(env):
 
 def test_seated_state_rewards(env):
     env.reset()
-    env.sim.forward()  # contacts and touch sensors of the seated start
+    env.sim.forward()  # contacts and touch sensors of the seated start, its servos holding the pose
     env.compute_derived()
     assert (env.stage_mask["rise_low"] == 1).all() and (env.stage_mask["standing"] == 0).all()
     # The seated robot touches the seat with non-foot bodies: the anti-brace term counts them.
     assert (env._reward_anti_brace() >= 1).all()
-    # Rise-low COP reference: halfway between the seat contact and the feet midpoint.
-    assert env.touch_force[:, 8].min() > 1.0, "the pelvis zone carries weight when seated"
+    # The seat carries most of the weight, and the COP lies between the seat and the feet.
+    weight = float(env.mj_model.body_subtreemass[env.root_body]) * 9.81
+    seat, feet = env.touch_force[:, 8], env.touch_force[:, :8].sum(dim=1)
+    assert (seat > 0.5 * (seat + feet)).all() and (seat + feet > 0.9 * weight).all()
+    assert (env.cop[:, 0] < env.feet_mid[:, 0]).all() and (env.cop[:, 0] > env.seat_point[:, 0]).all()
+
+
+def test_seat_load_counts_the_hip_links_a_pelvis_touch_sensor_misses():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.assist.enabled = False
+    env = make_env(cfg, n=16)
+    env.set_evaluation_mode(lanes=torch.full((16,), 6))  # a tall chair: the hips share the load
+    env.reset()
+    env.sim.forward()
+    env.compute_derived()
+    pelvis_touch = env.sim.sensordata[:, env.touch_idx[8]]
+    assert (env.touch_force[:, 8] >= pelvis_touch - 1e-3).all()
+    assert (env.touch_force[:, 8] > pelvis_touch + 20.0).any()
 
 
 def test_standing_state_rewards(env):
@@ -308,6 +325,16 @@ def test_staying_seated_too_long_ends_the_episode_as_a_failure():
     assert not done.any()
 
 
+def test_the_evaluator_runs_seated_trials_to_their_end_instead_of_counting_them_as_falls():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.termination.seated_timeout_s = 0.1
+    env = make_env(cfg, n=2)
+    env.set_evaluation_mode()
+    for _ in range(8):
+        _, _, done, _ = env.step(torch.zeros(2, 29))
+    assert not done.any() and not env.seated_timeout_buf.any()
+
+
 def test_survival_is_paid_only_off_the_seat(env):
     env.reset()
     env.sim.forward()
@@ -334,3 +361,23 @@ def test_fused_and_torch_support_hull_agree(env):
         torch.testing.assert_close(env.hull_centroid, fused, atol=1e-5, rtol=0)
     finally:
         env.cfg.sim.fused_support_hull = True
+
+
+def test_pd_targets_stop_the_margin_inside_each_joint_range(env):
+    env.reset()
+    m = env.cfg.control.target_limit_margin
+    assert m > 0
+    env.pre_physics_step(torch.full((N, 29), 1.0))
+    env.pre_physics_step(torch.full((N, 29), -1.0))
+    assert (env.targets >= env.q_low + m - 1e-6).all() and (env.targets <= env.q_high - m + 1e-6).all()
+    env.sim.qpos[:, env.qpos_idx] = env.q_high  # a joint already on its limit is driven back inside
+    env.pre_physics_step(torch.zeros(N, 29))
+    torch.testing.assert_close(env.targets, (env.q_high - m).expand(N, -1))
+    torch.testing.assert_close(env.sim.ctrl, env.targets)
+
+
+def test_a_target_margin_wider_than_a_joint_range_is_an_error():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.control.target_limit_margin = 1.0
+    with pytest.raises(ValueError, match="target_limit_margin must be in"):
+        make_env(cfg, n=1)

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-SEAT_OFF_FORCE = 1.0  # N: the pelvis touch zone counts as unloaded below this
+SEAT_OFF_FORCE = 1.0  # N: the seat counts as unloaded below this
 PITCH_JOINTS = ("hip_pitch", "knee", "ankle_pitch")
-PELVIS_TOUCH = 8  # index of the pelvis zone in the env's touch sensors (8 sole corners first)
+SEAT_LOAD = 8  # index of the seat load in the env's touch forces (8 sole corners first)
 
 
 # ==============================================================================================================
@@ -43,7 +43,7 @@ def trial_series(result, k: int) -> dict[str, np.ndarray]:
 
 def seat_off_step(touch_force: np.ndarray, threshold: float = SEAT_OFF_FORCE) -> int | None:
     """First step at which the pelvis touch force drops below `threshold` (after carrying load), or None."""
-    f = touch_force[:, PELVIS_TOUCH]
+    f = touch_force[:, SEAT_LOAD]
     loaded = np.flatnonzero(f >= threshold)
     if loaded.size == 0:
         return None
@@ -154,8 +154,8 @@ def plot_cop_locus(series: dict, dt: float, path: str | Path) -> Path:
     sc = ax.scatter(cop[:, 0], cop[:, 1], c=t, cmap="viridis", s=6, zorder=4)
     fig.colorbar(sc, ax=ax, label="time (s)")
     ax.plot(cop[0, 0], cop[0, 1], "o", ms=16, mfc="none", mec="red", mew=2, zorder=5, label="start (seated)")
-    seat = series["touch_pos"][0, PELVIS_TOUCH, :2]
-    ax.plot(seat[0], seat[1], "s", color="saddlebrown", ms=6, zorder=5, label="pelvis-seat contact")
+    seat = series["touch_pos"][0, SEAT_LOAD, :2]
+    ax.plot(seat[0], seat[1], "s", color="saddlebrown", ms=6, zorder=5, label="seat load point")
     off = seat_off_step(series["touch_force"])
     if off is not None:
         ax.plot(cop[off, 0], cop[off, 1], "x", color="red", ms=9, mew=2, zorder=6,

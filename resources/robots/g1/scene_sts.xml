@@ -24,4 +24,9 @@
           pos="-0.26 0 0.0944" material="wood" contype="1" conaffinity="2"/>
     <camera name="side" pos="0.0 -2.9 0.85" xyaxes="1 0 0 0 0.08 1" fovy="40" mode="fixed"/>
   </worldbody>
+  <sensor>
+    <!-- The seat's whole load, wherever it bears on the robot (pelvis or hip links): a touch sensor counts only
+         its own body's geoms. Net contact force on the robot (world frame), its force-weighted point, contacts. -->
+    <contact name="seat_contact" geom1="seat" data="found force pos" reduce="netforce"/>
+  </sensor>
 </mujoco>

@@ -99,6 +99,12 @@ class Humanoid(BaseTask):
         jnt_ids = [mjm.joint(n).id for n in names]
         self.q_low = torch.as_tensor(mjm.jnt_range[jnt_ids, 0], dtype=torch.float32, device=dev)
         self.q_high = torch.as_tensor(mjm.jnt_range[jnt_ids, 1], dtype=torch.float32, device=dev)
+        margin = float(self.cfg.control.target_limit_margin)
+        narrowest = float((self.q_high - self.q_low).min())
+        if not 0.0 <= margin < narrowest / 2:
+            raise ValueError(f"cfg.control.target_limit_margin must be in [0, {narrowest / 2:.4f}) rad (half the "
+                             f"narrowest joint range), got {margin}")
+        self.target_low, self.target_high = self.q_low + margin, self.q_high - margin
         self.torque_limits = torch.as_tensor(mjm.actuator_forcerange[:, 1], dtype=torch.float32, device=dev)
         self.kp = torch.as_tensor(self.cfg.control.kp, dtype=torch.float32, device=dev)
         self.kd = torch.as_tensor(self.cfg.control.kd, dtype=torch.float32, device=dev)
@@ -172,7 +178,7 @@ class Humanoid(BaseTask):
         self.actions.copy_(actions.nan_to_num(nan=0.0).clamp(-clip, clip))
         q, qd = self.dof_pos, self.dof_vel
         step = self.actions * self.action_scale * self.beta_max.unsqueeze(1)
-        self.targets = torch.clamp(q + step, self.q_low, self.q_high)
+        self.targets = torch.clamp(q + step, self.target_low, self.target_high)
         self.torques_cmd = self.kp * (self.targets - q) - self.kd * qd
         self.sim.ctrl.copy_(self.targets)
         self.apply_external_forces()
@@ -235,6 +241,9 @@ class Humanoid(BaseTask):
         self.log_finished_episodes(mask)
         qpos, qvel = self.sample_reset_state(mask)
         self.sim.reset_worlds(mask, qpos, qvel)
+        # Until the next pre_physics_step, the servos of a reset world hold its start pose (a forward() now sees
+        # the pose held, not every joint driven towards zero).
+        self.sim.ctrl.copy_(torch.where(mask.unsqueeze(1), qpos[:, self.qpos_idx], self.sim.ctrl))
         self.on_reset(mask)
         self.sim.kinematics()
         m1 = mask.unsqueeze(1)

@@ -31,13 +31,16 @@ class HumanoidCfg(BaseConfig):
         foot_bodies = ["left_ankle_roll_link", "right_ankle_roll_link"]
 
     class control:
-        # u = clip(q + a * action_scale * beta_max, q_min, q_max); tau = kp (u - q) - kd qdot inside the physics
+        # u = clip(q + a * action_scale * beta_max, q_min + m, q_max - m); tau = kp (u - q) - kd qdot in the physics
         action_scale: list[float] = []
         kp: list[float] = []
         kd: list[float] = []
         joint_armature: float | None = None  # on every actuated joint; None keeps the model file's
         joint_frictionloss: float | None = None
         clip_actions = 1.0
+        # m (rad): PD targets stop this far inside each joint's range. A target on the limit itself rests the
+        # joint on MuJoCo's soft limit constraint, which only pushes back after some penetration.
+        target_limit_margin = 0.0
 
     class termination:
         com_z_below = 0.35  # m

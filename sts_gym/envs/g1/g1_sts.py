@@ -75,6 +75,10 @@ class G1Sts(Humanoid):
         touch = [*a.foot_touch_sensors, a.pelvis_touch_sensor]
         self.touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in touch], device=dev)
         self.touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in touch], device=dev)
+        self.seat_sensor = sensor_slice(mjm, a.seat_contact_sensor)
+        if self.seat_sensor.stop - self.seat_sensor.start != 7:
+            raise ValueError(f"sensor {a.seat_contact_sensor!r} must be a contact sensor with data=\"found force pos\""
+                             ' and reduce="netforce" (7 values)')
         self.foot_sites = torch.tensor([site_id(mjm, s) for s in a.foot_sites], device=dev)
         self._init_brace_pairs()
         self._init_mirror()
@@ -151,7 +155,10 @@ class G1Sts(Humanoid):
 
     # ------------------------------------------------------------------------------------------ resets
     def set_evaluation_mode(self, lanes: torch.Tensor | None = None, poses: PoseLibrary | None = None) -> None:
-        """The paper's evaluator: no assist force, no observation noise, beta_max as loaded.
+        """The paper's evaluator: no assist force, no observation noise, beta_max as loaded, no seated time-out.
+
+        A trial that stays seated runs its whole time-out and counts as a failure, not as a fall: the seated
+        time-out is a training device that ends hopeless episodes early.
 
         `lanes` (N,) fixes each env's chair lane (default: any lane of the library); `poses` swaps in another
         library, e.g. one generated for unseen seat heights.
@@ -161,6 +168,7 @@ class G1Sts(Humanoid):
             self.num_lanes = len(self.poses.lane_heights)
         self.evaluation = True
         self.curriculum.freeze(f_max=0.0)
+        self.seated_timeout_steps = None
         self.beta_max.copy_(self.curriculum.beta_max)
         self.cfg.noise.add_noise = False
         if lanes is not None:
@@ -235,8 +243,10 @@ class G1Sts(Humanoid):
     def compute_contact_state(self) -> None:
         """Touch sensors, feet, COP and support hull (sensor data exist only after a physics step)."""
         sites = self.sim.site_xpos
-        self.touch_force = self.sim.sensordata[:, self.touch_idx]
-        self.touch_pos = sites[:, self.touch_sites]
+        seat = self.sim.sensordata[:, self.seat_sensor]  # found, net force on the robot (3), its point (3)
+        seat_pos = torch.where(seat[:, :1] > 0, seat[:, 4:7], sites[:, self.touch_sites[8]])
+        self.touch_force = torch.cat((self.sim.sensordata[:, self.touch_idx[:8]], seat[:, 3:4].clamp(min=0.0)), 1)
+        self.touch_pos = torch.cat((sites[:, self.touch_sites[:8]], seat_pos.unsqueeze(1)), 1)
         feet = sites[:, self.foot_sites]  # (N, 2, 3)
         self.feet_mid = feet.mean(dim=1)
         self.foot_height = feet[:, :, 2]

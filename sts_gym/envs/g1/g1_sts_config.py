@@ -54,7 +54,9 @@ class G1StsCfg(HumanoidCfg):
     class asset(HumanoidCfg.asset):
         joint_names = G1_JOINTS
         seat_geom = "seat"
-        pelvis_touch_sensor = "pelvis_touch"
+        pelvis_touch_sensor = "pelvis_touch"  # its site is where the seat load acts when nothing touches the seat
+        # The seat's whole load (pelvis and hip links): a contact sensor, as a touch sensor sees only its own body.
+        seat_contact_sensor = "seat_contact"
         # Touch zones, 4 per foot at the sole corners, in the order left (toe-l, toe-r, heel-l, heel-r), right.
         foot_touch_sensors = [
             f"{side}_{x}_{y}_touch" for side in ("left", "right") for x in ("toe", "heel") for y in ("left", "right")
@@ -71,6 +73,9 @@ class G1StsCfg(HumanoidCfg):
         # With it MuJoCo Warp and MuJoCo C drift apart faster step by step (6e-4 vs 1e-6 rad after 10 steps from
         # one state), yet 16 evaluation trials ended the same in both (README, Results).
         joint_frictionloss: float | None = 0.3
+        # Targets on a limit pinned 12 joints of the first trained policy there (arms, waist, ankles), out of
+        # range by 0.1-25 mrad on MuJoCo's soft limit: S_q 0.28. 0.02 rad inside: 0.54, same policy (README).
+        target_limit_margin = 0.02
 
     class termination(HumanoidCfg.termination):
         com_z_below = 0.35
