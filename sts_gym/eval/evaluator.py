@@ -38,6 +38,7 @@ from torch import Tensor
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.eval import metrics
+from sts_gym.sts.constants import HEAD_GATE
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.pose_library import PoseLibrary, generate, read_library_file
 from sts_gym.utils.progress import progress_bar
@@ -59,7 +60,7 @@ class Protocol:
     """Thresholds of the paper's evaluation (g1_29dof_figures.json, paper_protocol_figures)."""
 
     steps: int = 2000  # episode length in control steps (40 s at 50 Hz)
-    head_gate: float = 1.2706  # m, 0.96 h_stand
+    head_gate: float = HEAD_GATE  # m, 0.96 h_stand
     final_window_s: float = 1.0
     com_speed_max: float = 0.15  # m/s, horizontal COM speed
     trunk_tilt_max: float = 0.4  # rad

@@ -28,6 +28,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .constants import HEAD_GATE
+
 __all__ = ["AssistCurriculum", "DEFAULT_LANE_TABLE", "MODES"]
 
 MODES = ("per_env", "global")
@@ -54,7 +56,7 @@ _DEFAULTS: dict[str, Any] = dict(
     global_window_per_env=0.25,
     pass_fraction=0.6,
     fall_back_fraction=0.3,
-    gate_height=1.2706,  # g1_29dof_figures.json: head_gate_m (85% of the base-chair rise)
+    gate_height=HEAD_GATE,
     final_steps=50,
     lane_table=DEFAULT_LANE_TABLE,
     num_lanes=8,

@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 import torch
 
+from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE, H_STAND, LANE0_SEAT_TOP, LANE_OFFSETS
 from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.progress import progress_bar
@@ -72,17 +73,7 @@ GENERATOR_VERSION = 1
 _ROOT = Path(__file__).resolve().parents[2]
 _REGEN_HINT = "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
 
-H_STAND = 1.3236  # head site height standing straight (paper; our model's zero pose gives the same)
-# Paper lanes: seat-top offsets above lane 0 (g1_29dof_figures.json, paper_chair_lanes.offsets_above_lane0_m).
-LANE_OFFSETS = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1)
-# Lane 0 fitted to our model by fit_lane0_seat_height() (deep seat; rounded to 0.1 mm). A test keeps them in step.
-LANE0_SEAT_TOP = 0.3053
 SEAT_JITTER = 0.004  # +-4 mm seat-height jitter inside a lane (lanes are >= 10 mm apart: bands never overlap)
-# Seat tops the generator accepts (nominal +- jitter; outside: ValueError before any work). Probed on our model:
-# on lower seats the IK runs out of knee/ankle range more and more often (0.10 m: ~45 % of candidates), above
-# ~0.435 m the thighs slope down so steeply that the hip capsules cut into the seat even with the pelvis on its
-# front edge. Inside the range a per-height calibration and a pilot draw still raise ValueError if it fails.
-FEASIBLE_SEAT_RANGE = (0.12, 0.43)
 DEFAULT_POSES_PER_LANE = 3658  # 8 x 3658 = 29,264 >= the paper's 29,260
 DEFAULT_SEED = 0
 

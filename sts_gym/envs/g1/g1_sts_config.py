@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
+from sts_gym.sts.constants import H_STAND
 
 G1_JOINTS = [
     *(f"left_{j}_joint" for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")),
@@ -83,7 +84,7 @@ class G1StsCfg(HumanoidCfg):
     class rise:
         """Rise fraction rho = (h_head - h0) / max(h_stand - h0, eps) and its stage boundaries."""
 
-        h_stand = 1.3236
+        h_stand = H_STAND
         eps = 1e-3
         low_below = 0.1  # rise-low: rho < 0.1
         standing_from = 0.8  # standing: rho >= 0.8; rise-mid in between
