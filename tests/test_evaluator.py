@@ -19,7 +19,8 @@ from sts_gym.envs.base.sim import BatchedSim
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
-from sts_gym.sts.pose_library import read_library_file, save_library
+from sts_gym.sts.poses.generator import save_library
+from sts_gym.sts.poses.library import read_library_file
 from sts_gym.utils.helpers import get_args
 from sts_gym.utils.task_registry import task_registry
 
@@ -183,7 +184,7 @@ def test_mujoco_c_sim_has_the_batched_sim_interface():
     import mujoco
 
     from sts_gym.envs.base.sim import geom_id
-    from sts_gym.sts.pose_library import default_model_path
+    from sts_gym.sts.poses.library import default_model_path
 
     mjm = mujoco.MjModel.from_xml_path(str(default_model_path()))
     a, b = BatchedSim(mjm, 3, "cpu"), MujocoCSim(mjm, 3, "cpu", num_threads=2)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from sts_gym.sts import pose_library as pl
+from sts_gym.sts import constants
+from sts_gym.sts.poses import generator, library, randomise, worker
 
 H_STAND = 1.3236
 PAPER_TOTAL = 29_260
@@ -17,18 +18,18 @@ PAPER_TOTAL = 29_260
 
 @pytest.fixture(scope="module")
 def mjm():
-    return mujoco.MjModel.from_xml_path(str(pl.default_model_path()))
+    return mujoco.MjModel.from_xml_path(str(library.default_model_path()))
 
 
 @pytest.fixture(scope="module")
 def lib(mjm):
-    return pl.PoseLibrary.load(pl.default_library_path(), mjm)
+    return library.PoseLibrary.load(library.default_library_path(), mjm)
 
 
 @pytest.fixture(scope="module")
 def small(mjm):
     """A small library generated here (2 lanes x 4 poses)."""
-    return pl.generate([pl.LANE0_SEAT_TOP, 0.36], poses_per_lane=4, seed=5, workers=1, progress=False)
+    return generator.generate([constants.LANE0_SEAT_TOP, 0.36], poses_per_lane=4, seed=5, workers=1, progress=False)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -114,26 +115,26 @@ def test_shipped_counts_and_meta(lib, mjm):
     assert counts == meta["counts_per_lane"] == lib.lane_counts.tolist()
     assert sum(counts) == meta["total"] == len(lib)
     assert min(counts) >= PAPER_TOTAL // 8
-    assert meta["model_fingerprint"] == pl.model_fingerprint(mjm)
+    assert meta["model_fingerprint"] == library.model_fingerprint(mjm)
     assert meta["nq"] == mjm.nq and lib.seated_qpos.shape == (len(lib), mjm.nq)
     assert lib.standing_qpos.shape == lib.seated_qpos.shape
     assert lib.seated_qpos.dtype == torch.float32 and lib.lane.dtype == torch.long
-    assert meta["generator_version"] == pl.GENERATOR_VERSION
+    assert meta["generator_version"] == library.GENERATOR_VERSION
     # default lanes: fitted lane 0 + the paper's offsets
-    assert lib.lane_heights == pytest.approx(pl.default_lane_heights(), abs=1e-9)
-    assert np.diff(lib.lane_heights) == pytest.approx(np.diff(pl.LANE_OFFSETS), abs=1e-9)
+    assert lib.lane_heights == pytest.approx(generator.default_lane_heights(), abs=1e-9)
+    assert np.diff(lib.lane_heights) == pytest.approx(np.diff(constants.LANE_OFFSETS), abs=1e-9)
     # each pose's seat within its lane band; bands do not overlap
     jit = meta["seat_jitter"]
     nominal = torch.tensor(lib.lane_heights)[lib.lane]
     assert torch.all((lib.seat_height - nominal).abs() <= jit + 1e-6)
     assert min(np.diff(lib.lane_heights)) > 2 * jit
-    for k in pl.REJECT_REASONS:  # rejection counts are reported under known reasons
+    for k in worker.REJECT_REASONS:  # rejection counts are reported under known reasons
         assert meta["rejections"].get(k, 0) >= 0
-    assert set(meta["rejections"]) <= set(pl.REJECT_REASONS)
+    assert set(meta["rejections"]) <= set(worker.REJECT_REASONS)
 
 
 def test_lane0_fit_matches_model(mjm):
-    assert pl.fit_lane0_seat_height(mjm) == pytest.approx(pl.LANE0_SEAT_TOP, abs=1e-4)
+    assert randomise.fit_lane0_seat_height(mjm) == pytest.approx(constants.LANE0_SEAT_TOP, abs=1e-4)
 
 
 def test_shipped_sample_is_valid(lib, mjm):
@@ -219,8 +220,8 @@ def test_sample_extreme_uniforms(lib, monkeypatch):
 
 
 def test_generate_deterministic_any_worker_count(small):
-    heights = [pl.LANE0_SEAT_TOP, 0.36]
-    again = pl.generate(heights, poses_per_lane=4, seed=5, workers=2, progress=False)
+    heights = [constants.LANE0_SEAT_TOP, 0.36]
+    again = generator.generate(heights, poses_per_lane=4, seed=5, workers=2, progress=False)
     for k, v in small.items():
         if k == "meta":
             continue
@@ -228,15 +229,15 @@ def test_generate_deterministic_any_worker_count(small):
         assert np.array_equal(v, again[k]), k
     assert small["seated_qpos"].dtype == np.float32
     assert small["meta"]["counts_per_lane"] == [4, 4]
-    other = pl.generate(heights[:1], poses_per_lane=4, seed=6, workers=1, progress=False)
+    other = generator.generate(heights[:1], poses_per_lane=4, seed=6, workers=1, progress=False)
     assert not np.array_equal(other["seated_qpos"], small["seated_qpos"][:4])
     # a chunk of a lane does not depend on the lane size (per-pose RNG streams)
-    part = pl.generate(heights[:1], poses_per_lane=2, seed=5, workers=1, progress=False)
+    part = generator.generate(heights[:1], poses_per_lane=2, seed=5, workers=1, progress=False)
     assert np.array_equal(part["seated_qpos"], small["seated_qpos"][:2])
 
 
 def test_generate_unseen_heights(mjm):
-    out = pl.generate([0.31, 0.42], poses_per_lane=3, seed=1, workers=1, progress=False, seat_jitter=0.0)
+    out = generator.generate([0.31, 0.42], poses_per_lane=3, seed=1, workers=1, progress=False, seat_jitter=0.0)
     chk = _Checker(mjm)
     assert np.allclose(out["seat_height"], np.repeat([0.31, 0.42], 3))
     for q, seat in zip(out["seated_qpos"], out["seat_height"]):
@@ -248,7 +249,7 @@ def test_generate_unseen_heights(mjm):
 @pytest.mark.parametrize("height", [0.05, 0.8, 0.44, float("nan")])
 def test_impossible_seat_height_is_a_clear_error(height):
     with pytest.raises(ValueError, match="feasible seat tops"):
-        pl.generate([height], poses_per_lane=2, seed=0, workers=1, progress=False)
+        generator.generate([height], poses_per_lane=2, seed=0, workers=1, progress=False)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -257,46 +258,46 @@ def test_impossible_seat_height_is_a_clear_error(height):
 
 
 def test_load_round_trip(small, mjm, tmp_path):
-    path = pl.save_library(small, tmp_path / "lib.npz")
-    lib = pl.PoseLibrary.load(path, mjm)
-    assert len(lib) == 8 and lib.lane_heights == pytest.approx([pl.LANE0_SEAT_TOP, 0.36])
+    path = generator.save_library(small, tmp_path / "lib.npz")
+    lib = library.PoseLibrary.load(path, mjm)
+    assert len(lib) == 8 and lib.lane_heights == pytest.approx([constants.LANE0_SEAT_TOP, 0.36])
     assert np.array_equal(lib.seated_qpos.numpy(), small["seated_qpos"])
     assert torch.equal(lib.lane, torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]))
 
 
 def test_load_errors(small, mjm, tmp_path):
-    with pytest.raises(pl.PoseLibraryError, match="not found.*make_pose_library"):
-        pl.PoseLibrary.load(tmp_path / "nope.npz", mjm)
+    with pytest.raises(library.PoseLibraryError, match="not found.*make_pose_library"):
+        library.PoseLibrary.load(tmp_path / "nope.npz", mjm)
 
     bad = tmp_path / "garbage.npz"
     bad.write_bytes(b"this is not a zip file" * 10)
-    with pytest.raises(pl.PoseLibraryError, match="corrupt.*make_pose_library"):
-        pl.PoseLibrary.load(bad, mjm)
+    with pytest.raises(library.PoseLibraryError, match="corrupt.*make_pose_library"):
+        library.PoseLibrary.load(bad, mjm)
 
-    good = pl.save_library(small, tmp_path / "good.npz")
+    good = generator.save_library(small, tmp_path / "good.npz")
     trunc = tmp_path / "trunc.npz"
     trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(pl.PoseLibraryError, match="corrupt"):
-        pl.PoseLibrary.load(trunc, mjm)
+    with pytest.raises(library.PoseLibraryError, match="corrupt"):
+        library.PoseLibrary.load(trunc, mjm)
 
-    stale = dict(small, meta=dict(small["meta"], generator_version=pl.GENERATOR_VERSION - 1))
-    with pytest.raises(pl.PoseLibraryError, match="stale"):
-        pl.PoseLibrary.load(pl.save_library(stale, tmp_path / "stale.npz"), mjm)
+    stale = dict(small, meta=dict(small["meta"], generator_version=library.GENERATOR_VERSION - 1))
+    with pytest.raises(library.PoseLibraryError, match="stale"):
+        library.PoseLibrary.load(generator.save_library(stale, tmp_path / "stale.npz"), mjm)
 
     other = copy.deepcopy(mjm)
     other.jnt_range[4] = [-1.0, 2.0]  # a knee range changed
-    with pytest.raises(pl.PoseLibraryError, match="another robot model"):
-        pl.PoseLibrary.load(good, other)
+    with pytest.raises(library.PoseLibraryError, match="another robot model"):
+        library.PoseLibrary.load(good, other)
     heavier = copy.deepcopy(mjm)
     heavier.body_mass[heavier.body("torso_link").id] += 1.0
-    with pytest.raises(pl.PoseLibraryError, match="another robot model"):
-        pl.PoseLibrary.load(good, heavier)
+    with pytest.raises(library.PoseLibraryError, match="another robot model"):
+        library.PoseLibrary.load(good, heavier)
 
     missing_key = tmp_path / "missing.npz"
     arrays = {k: v for k, v in small.items() if k not in ("meta", "standing_qpos")}
     np.savez_compressed(missing_key, meta=np.array(json.dumps(small["meta"])), **arrays)
-    with pytest.raises(pl.PoseLibraryError, match="corrupt"):
-        pl.PoseLibrary.load(missing_key, mjm)
+    with pytest.raises(library.PoseLibraryError, match="corrupt"):
+        library.PoseLibrary.load(missing_key, mjm)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -315,7 +316,7 @@ def generator_calls(small, monkeypatch):
         calls.append(kwargs)
         return small
 
-    monkeypatch.setattr(pl, "generate", generate)
+    monkeypatch.setattr(generator, "generate", generate)
     return make_pose_library.main, calls
 
 
@@ -325,7 +326,7 @@ def shipped(tmp_path, monkeypatch):
     path = tmp_path / "shipped" / "g1_sts_poses.npz"
     path.parent.mkdir()
     path.write_bytes(b"the released library")
-    monkeypatch.setattr(pl, "default_library_path", lambda: path)
+    monkeypatch.setattr(library, "default_library_path", lambda: path)
     return path
 
 
@@ -343,7 +344,7 @@ def test_make_pose_library_without_out_keeps_the_shipped_library(generator_calls
 def test_make_pose_library_force_replaces_the_shipped_library(generator_calls, shipped, mjm):
     main, calls = generator_calls
     main(["--workers", "1", "--force", "--no-progress"])
-    assert len(calls) == 1 and len(pl.PoseLibrary.load(shipped, mjm)) == 8
+    assert len(calls) == 1 and len(library.PoseLibrary.load(shipped, mjm)) == 8
     assert sorted(p.name for p in shipped.parent.iterdir()) == [shipped.name]
 
 
@@ -372,7 +373,7 @@ def test_a_failed_save_leaves_the_old_library_and_no_temporary_file(small, tmp_p
     path = tmp_path / "lib.npz"
     path.write_bytes(b"the previous library")
     with pytest.raises(OSError, match="No space left"):
-        pl.save_library(dict(small, seat_load=np.array([_DiskFullOnWrite()], dtype=object)), path)
+        generator.save_library(dict(small, seat_load=np.array([_DiskFullOnWrite()], dtype=object)), path)
     assert path.read_bytes() == b"the previous library"
     assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]
 
@@ -410,9 +411,9 @@ def _seat(small: dict, pose: int, value: float) -> np.ndarray:
     ],
 )
 def test_load_names_the_file_what_is_wrong_and_how_to_regenerate(small, mjm, tmp_path, change, fault):
-    path = pl.save_library(_with(small, **change(small)), tmp_path / "damaged.npz")
-    with pytest.raises(pl.PoseLibraryError) as e:
-        pl.PoseLibrary.load(path, mjm)
+    path = generator.save_library(_with(small, **change(small)), tmp_path / "damaged.npz")
+    with pytest.raises(library.PoseLibraryError) as e:
+        library.PoseLibrary.load(path, mjm)
     message = str(e.value)
     assert message.startswith(f"pose library {path} is corrupt: {fault}")
     assert message.endswith("regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the "

@@ -40,7 +40,8 @@ from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.eval import metrics
 from sts_gym.sts.constants import HEAD_GATE
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
-from sts_gym.sts.pose_library import PoseLibrary, generate, read_library_file
+from sts_gym.sts.poses.generator import generate
+from sts_gym.sts.poses.library import PoseLibrary, read_library_file
 from sts_gym.utils.progress import progress_bar
 
 SCHEMA = "sts_gym.evaluation/1"

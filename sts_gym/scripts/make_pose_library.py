@@ -20,7 +20,8 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from sts_gym.sts import pose_library as pl  # noqa: E402
+from sts_gym.sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS  # noqa: E402
+from sts_gym.sts.poses import generator, library  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
 from sts_gym.utils.helpers import exit_on_user_error  # noqa: E402
 
@@ -28,7 +29,7 @@ from sts_gym.utils.helpers import exit_on_user_error  # noqa: E402
 def output_path(out: Path | None, force: bool) -> Path:
     """Where the library goes: ``out``, else the shipped library, which an existing file there only gets replaced
     by with ``force``. Raises UserError, before hours of generation, if the file cannot be written there."""
-    shipped = pl.default_library_path()
+    shipped = library.default_library_path()
     path = shipped if out is None else out
     if path.resolve() == shipped.resolve() and path.exists() and not force:
         raise UserError(f"{path} is the shipped pose library: pass --force to replace it, or --out PATH to write "
@@ -55,14 +56,14 @@ def main(argv: list[str] | None = None) -> None:
         type=float,
         nargs="+",
         default=None,
-        help=f"nominal seat tops (m), one lane each; default: fitted lane 0 ({pl.LANE0_SEAT_TOP}) + the paper's "
-        f"offsets {list(pl.LANE_OFFSETS)}",
+        help=f"nominal seat tops (m), one lane each; default: fitted lane 0 ({LANE0_SEAT_TOP}) + the paper's "
+        f"offsets {list(LANE_OFFSETS)}",
     )
-    p.add_argument("--poses-per-lane", type=int, default=pl.DEFAULT_POSES_PER_LANE)
-    p.add_argument("--seed", type=int, default=pl.DEFAULT_SEED)
-    p.add_argument("--seat-jitter", type=float, default=pl.SEAT_JITTER, help="+- seat-height jitter per pose (m)")
+    p.add_argument("--poses-per-lane", type=int, default=generator.DEFAULT_POSES_PER_LANE)
+    p.add_argument("--seed", type=int, default=generator.DEFAULT_SEED)
+    p.add_argument("--seat-jitter", type=float, default=generator.SEAT_JITTER, help="+- seat-height jitter per pose (m)")
     p.add_argument("--out", type=Path, default=None,
-                   help=f"output file (default: the shipped library, {pl.default_library_path()})")
+                   help=f"output file (default: the shipped library, {library.default_library_path()})")
     p.add_argument("--force", action="store_true", help="replace the shipped library")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores of the dev machine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless stdout is a "
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
 
     t0 = time.time()
     try:
-        lib = pl.generate(
+        lib = generator.generate(
             seat_heights=args.seat_heights,
             poses_per_lane=args.poses_per_lane,
             seed=args.seed,
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
-    path = pl.save_library(lib, out)
+    path = generator.save_library(lib, out)
     meta = lib["meta"]
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.time() - t0:.0f} s: {meta['total']} poses")
     print(f"rejections (all lanes): {json.dumps(meta['rejections'])}")

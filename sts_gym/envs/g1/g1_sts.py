@@ -13,7 +13,7 @@ from sts_gym.envs.base.sim import geom_id, sensor_slice, site_id
 from sts_gym.sts.cop import centre_of_pressure, support_hull_centroid
 from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum
-from sts_gym.sts.pose_library import PoseLibrary
+from sts_gym.sts.poses.library import PoseLibrary
 from sts_gym.utils import math as qmath
 from sts_gym.utils.helpers import class_to_dict
 
