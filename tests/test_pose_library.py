@@ -3,6 +3,9 @@
 import copy
 import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -244,6 +247,28 @@ def test_generate_unseen_heights(mjm):
         assert chk.problems(q, float(seat), seated=True) == []
     rise = H_STAND - out["head_height_seated"]
     assert rise[:3].min() > rise[3:].max()
+
+
+def test_generator_reproduces_the_shipped_library(lib):
+    """The first poses of each lane, drawn again with the shipped file's seed and jitter, are its poses bit for bit
+    (per-pose RNG streams: a lane's first k poses do not depend on the lane size)."""
+    k = 3
+    again = generator.generate(None, poses_per_lane=k, seed=lib.meta["seed"], workers=1, progress=False,
+                               seat_jitter=lib.meta["seat_jitter"])
+    first = torch.cat([torch.arange(k) + offset for offset in lib.lane_offsets.tolist()])
+    for name in ("seated_qpos", "standing_qpos", "seat_height", "head_height_seated", "head_height_standing"):
+        assert np.array_equal(getattr(lib, name)[first].numpy(), again[name]), name
+    assert again["meta"]["lane_heights"] == lib.lane_heights
+
+
+def test_the_sampler_imports_no_generator_code():
+    """What the env imports at run time pulls in neither mink nor the generator's modules."""
+    root = str(Path(__file__).resolve().parents[1])  # this checkout's sts_gym, not an installed one
+    code = (f"import sys; sys.path.insert(0, {root!r}); import sts_gym.sts.poses.library; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mink', 'qpsolvers', 'daqp') "
+            "or m.startswith('sts_gym.sts.poses.') and m != 'sts_gym.sts.poses.library'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.parametrize("height", [0.05, 0.8, 0.44, float("nan")])
