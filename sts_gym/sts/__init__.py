@@ -1,4 +1,5 @@
-"""Sit-to-stand task helpers: centre of pressure / support hull and the assist curriculum."""
+"""Sit-to-stand task helpers: centre of pressure / support hull, the assist curriculum, the shared figures
+(`constants`) and the IK pose library (`poses`, imported from its modules: nothing of it is loaded here)."""
 
 from .cop import (
     capture_point,
