@@ -8,7 +8,7 @@ import pytest
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.g1.g1_sts_config import PAPER_KV
 from sts_gym.utils.actuation import holding_torques, steady_authority
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 
 LEG_JOINTS = slice(0, 12)

@@ -11,7 +11,8 @@ import torch
 from test_utils import DummyEnv, EnvCfg, TrainCfg
 
 from sts_gym.utils.checkpoints import CheckpointError, atomic_write, read_checkpoint
-from sts_gym.utils.helpers import get_args, get_load_path
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.run_folders import get_load_path
 from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner, TimeBudget
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 

@@ -10,6 +10,7 @@ import torch
 
 from sts_gym.envs.base.base_config import BaseConfig
 from sts_gym.utils import distributed as dist_mod
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.distributed import (
     DistInfo,
     configure_distributed,
@@ -17,7 +18,6 @@ from sts_gym.utils.distributed import (
     is_main_process,
     rank_seed,
 )
-from sts_gym.utils.helpers import get_args
 from sts_gym.utils.task_registry import TaskRegistry, write_run_configs
 
 

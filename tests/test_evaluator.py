@@ -20,7 +20,7 @@ from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.pose_library import read_library_file, save_library
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 
 STEPS = 30

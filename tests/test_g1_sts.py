@@ -10,7 +10,7 @@ import torch
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.g1.g1_sts_config import G1StsCfg
 from sts_gym.utils import math as qmath
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 
 N = 4

@@ -15,7 +15,7 @@ from sts_gym.envs.base.humanoid import NonFiniteStateError, NonFiniteWatch
 from sts_gym.envs.g1.g1_sts import RunningReturnScaler
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts.evaluate import main as evaluate_main
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.policy_io import shipped_checkpoint
 from sts_gym.utils.runner import StsRunner
 from sts_gym.utils.task_registry import task_registry

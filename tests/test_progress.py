@@ -13,7 +13,7 @@ import sts_gym.envs  # noqa: F401
 from sts_gym.eval.evaluator import Protocol, run_trials
 from sts_gym.scripts import benchmark
 from sts_gym.scripts.evaluate import main as evaluate_main
-from sts_gym.utils.helpers import get_args
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.policy_io import shipped_checkpoint
 from sts_gym.utils import progress
 from sts_gym.utils.progress import progress_bar

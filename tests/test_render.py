@@ -11,7 +11,7 @@ import torch
 
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils import render
-from sts_gym.utils.helpers import STS_GYM_ROOT_DIR
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
 
 # Run first in a fresh interpreter: makes libOSMesa and libEGL fail to load, as on a machine without them.
 HIDE_GL_LIBRARIES = """

@@ -17,7 +17,9 @@ import sts_gym.envs  # noqa: F401
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
-from sts_gym.utils.helpers import STS_GYM_ROOT_DIR, get_args, get_load_path, list_checkpoints, update_cfg_from_args
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.overrides import update_cfg_from_args
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR, get_load_path, list_checkpoints
 from sts_gym.utils.task_registry import task_registry
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")

@@ -11,7 +11,9 @@ import pytest
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.scripts import side_by_side
-from sts_gym.utils.helpers import ConfigOverrideError, STS_GYM_ROOT_DIR, get_args, update_cfg_from_args
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
 from sts_gym.utils.task_registry import task_registry
 
 

@@ -18,20 +18,12 @@ from tensordict import TensorDict
 
 from sts_gym.envs.base.base_config import BaseConfig
 from sts_gym.utils import math as qm
-from sts_gym.utils.helpers import (
-    CPU_DEFAULT_NUM_ENVS,
-    DEFAULT_LOG_ROOT,
-    STS_GYM_ROOT_DIR,
-    add_common_args,
-    class_to_dict,
-    get_args,
-    get_load_path,
-    resolve_device,
-    set_seed,
-    train_cfg_to_rsl_rl,
-    update_cfg_from_args,
-    update_class_from_dict,
-)
+from sts_gym.utils.cli import add_common_args, get_args
+from sts_gym.utils.configs import class_to_dict, train_cfg_to_rsl_rl, update_class_from_dict
+from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS, resolve_device
+from sts_gym.utils.overrides import update_cfg_from_args
+from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path
+from sts_gym.utils.seeding import set_seed
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, resolve_runner_class
 
 

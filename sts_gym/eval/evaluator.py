@@ -372,8 +372,11 @@ def evaluate(
         progress: a bar of the rollout's steps (None: only when stdout is a terminal).
     """
     import sts_gym.envs  # noqa: F401  (registers the tasks)
-    from sts_gym.utils.helpers import apply_overrides, get_args, random_seed, resolve_device
+    from sts_gym.utils.cli import get_args
+    from sts_gym.utils.devices import resolve_device
+    from sts_gym.utils.overrides import apply_overrides
     from sts_gym.utils.runner import ENV_STATE_KEY
+    from sts_gym.utils.seeding import random_seed
     from sts_gym.utils.task_registry import task_registry
 
     protocol = protocol or Protocol()
@@ -521,7 +524,7 @@ def _library_lanes(path: Path) -> int:
 
 
 def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The evaluation flags (on top of helpers.add_common_args)."""
+    """The evaluation flags (on top of cli.add_common_args)."""
     g = parser.add_argument_group("evaluation protocol")
     g.add_argument("--lanes", type=int, default=None, help="evaluate lanes 0..N-1 of the pose library (default: all 8)")
     g.add_argument("--resets", type=int, default=None, help="trials per lane (default: 50 on CUDA, 2 on CPU)")
@@ -554,7 +557,7 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
 
 def default_resets(device: str | None) -> int:
     """The paper's 50 trials per lane on CUDA, 2 on CPU (where a 2000-step rollout is slow)."""
-    from sts_gym.utils.helpers import resolve_device
+    from sts_gym.utils.devices import resolve_device
 
     try:
         dev = resolve_device(device)

@@ -122,7 +122,7 @@ def _ppo_rate(runner, iterations: int, num_envs: int, steps_per_env: int, device
 
 def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations: int) -> dict:
     import sts_gym.envs  # noqa: F401
-    from sts_gym.utils.helpers import get_args
+    from sts_gym.utils.cli import get_args
     from sts_gym.utils.task_registry import task_registry
 
     args = get_args(["--num_envs", str(num_envs), "--device", device, "--headless"])

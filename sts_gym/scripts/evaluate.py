@@ -31,7 +31,7 @@ from sts_gym.eval.evaluator import (  # noqa: E402
     evaluate,
     write_result,
 )
-from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
+from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 

@@ -21,8 +21,8 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from sts_gym.sts import pose_library as pl  # noqa: E402
+from sts_gym.utils.cli import exit_on_user_error  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
-from sts_gym.utils.helpers import exit_on_user_error  # noqa: E402
 
 
 def output_path(out: Path | None, force: bool) -> Path:

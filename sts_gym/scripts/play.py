@@ -21,7 +21,7 @@ import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
 from sts_gym.envs.base.humanoid import NonFiniteWatch  # noqa: E402
-from sts_gym.utils.helpers import add_common_args, exit_on_user_error  # noqa: E402
+from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 

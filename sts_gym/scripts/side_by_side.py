@@ -27,7 +27,8 @@ from datetime import datetime
 from pathlib import Path
 
 from sts_gym.utils.curves import median_between, read_scalars, write_curves_csv
-from sts_gym.utils.helpers import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT, parse_override
+from sts_gym.utils.overrides import parse_override
+from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT
 
 TRAIN_SCRIPT = Path(__file__).resolve().parent / "train.py"
 FINAL_TAGS = ("Curriculum/level_mean", "Curriculum/top_level_fraction", "Curriculum/gate_success_rate",

@@ -15,7 +15,7 @@ import argparse
 from typing import Any
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
-from sts_gym.utils.helpers import add_common_args, add_training_args, exit_on_user_error
+from sts_gym.utils.cli import add_common_args, add_training_args, exit_on_user_error
 from sts_gym.utils.task_registry import task_registry
 
 

@@ -16,9 +16,8 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-import torch
-
-from sts_gym.utils.helpers import random_seed, resolve_device
+from sts_gym.utils.devices import cuda_device_count, resolve_device
+from sts_gym.utils.seeding import random_seed
 
 TORCHRUN_HINT = "launch with: torchrun --nproc_per_node=N sts_gym/scripts/train.py --distributed ..."
 
@@ -137,7 +136,7 @@ def configure_distributed(
             f"--distributed needs WORLD_SIZE > 1 set by torchrun (got WORLD_SIZE={info.world_size}); "
             f"{TORCHRUN_HINT}. For one GPU, drop --distributed."
         )
-    count = (torch.cuda.device_count() if torch.cuda.is_available() else 0) if device_count is None else device_count
+    count = cuda_device_count() if device_count is None else device_count
     if count == 0:
         raise RuntimeError("--distributed needs CUDA GPUs (NCCL backend), but no CUDA device is available.")
     if info.local_rank >= count:

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from sts_gym.utils.checkpoints import CheckpointNotFoundError, read_checkpoint
-from sts_gym.utils.helpers import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path
+from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path
 
 SHIPPED_POLICIES = Path(STS_GYM_ROOT_DIR) / "resources" / "policies"
 

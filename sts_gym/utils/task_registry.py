@@ -22,19 +22,13 @@ import numpy as np
 import torch
 
 from sts_gym.utils.checkpoints import atomic_write
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.configs import class_to_dict, train_cfg_to_rsl_rl
+from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
-from sts_gym.utils.helpers import (
-    CPU_DEFAULT_NUM_ENVS,
-    DEFAULT_LOG_ROOT,
-    RUN_TIMESTAMP_FORMAT,
-    STS_GYM_ROOT_DIR,
-    class_to_dict,
-    get_args,
-    get_load_path,
-    set_seed,
-    train_cfg_to_rsl_rl,
-    update_cfg_from_args,
-)
+from sts_gym.utils.overrides import update_cfg_from_args
+from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT, STS_GYM_ROOT_DIR, get_load_path
+from sts_gym.utils.seeding import set_seed
 
 DEFAULT_RUNNER = "rsl_rl.runners:OnPolicyRunner"
 

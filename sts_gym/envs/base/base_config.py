@@ -6,7 +6,7 @@ import copy
 import inspect
 from typing import Any
 
-from sts_gym.utils.helpers import class_to_dict
+from sts_gym.utils.configs import class_to_dict
 
 
 class BaseConfig:

@@ -15,7 +15,7 @@ from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum
 from sts_gym.sts.pose_library import PoseLibrary
 from sts_gym.utils import math as qmath
-from sts_gym.utils.helpers import class_to_dict
+from sts_gym.utils.configs import class_to_dict
 
 STAGES = ("common", "rising", "rise_low", "standing", "risen")
 FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
