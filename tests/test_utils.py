@@ -554,7 +554,8 @@ def test_registry_import_is_light():
 
 
 def test_registry_unknown_task_lists_registered(registry):
-    for call in (registry.get_task_class, registry.get_cfgs, registry.make_env):
+    for call in (registry.get_task_class, registry.get_cfgs, registry.make_env,
+                 lambda name: registry.build_env(name, EnvCfg(), "cpu")):
         with pytest.raises(ValueError, match=r"'nope' is not registered. Registered tasks: \['dummy'\]"):
             call("nope")
 
@@ -605,6 +606,33 @@ def test_make_env_caps_num_envs_on_cpu(registry):
     assert registry.make_env("dummy", cpu, env_cfg=BigWithCpuDefault())[0].num_envs == 4
     env, _ = registry.make_env("dummy", get_args(["--device", "cpu", "--num_envs", "100"]), env_cfg=Big())
     assert env.num_envs == 100
+
+
+def test_build_env_and_runner_take_explicit_arguments(registry, tmp_path, monkeypatch):
+    """No command line: the env gets the config's num_envs (no CPU cap), the device given and the config's seed; the
+    runner is on the env's device, takes the env's seed, makes no run folder and loads nothing."""
+    monkeypatch.chdir(tmp_path)
+    env_cfg, train_cfg = registry.get_cfgs("dummy")
+    env_cfg.env.num_envs, env_cfg.seed = 4 * CPU_DEFAULT_NUM_ENVS, 21
+    train_cfg.runner.resume = True  # build_runner never resumes
+    env = registry.build_env("dummy", env_cfg, "cpu")
+    assert env.cfg is env_cfg and env.num_envs == 4 * CPU_DEFAULT_NUM_ENVS and env.device == "cpu" and env.headless
+    assert torch.initial_seed() == 21 and env_cfg.seed == 21
+    runner = registry.build_runner(env, train_cfg)
+    from rsl_rl.runners import OnPolicyRunner
+
+    assert type(runner) is OnPolicyRunner and runner.logger.log_dir is None and train_cfg.seed == 21
+    assert runner.current_learning_iteration == 0 and os.listdir(tmp_path) == []
+
+    class Custom(TrainCfg):
+        runner_class_name = f"{__name__}:RecordingRunner"
+
+    recorded = registry.build_runner(env, Custom())
+    assert isinstance(recorded, RecordingRunner) and recorded.device == "cpu" and recorded.log_dir is None
+
+    env_cfg.seed = -1  # a random seed, written back
+    registry.build_env("dummy", env_cfg, "cpu")
+    assert 0 <= env_cfg.seed == torch.initial_seed()
 
 
 def test_make_alg_runner_trains_saves_and_resumes(registry, tmp_path):

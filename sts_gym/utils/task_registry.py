@@ -179,7 +179,7 @@ class TaskRegistry:
         stored in ``env_cfg.seed``. On CPU, ``env.num_envs`` is capped to
         ``env_cfg.env.num_envs_cpu`` (default ``CPU_DEFAULT_NUM_ENVS``) unless ``--num_envs`` was given.
         """
-        task_class = self.get_task_class(name)
+        self._check(name)
         args = get_args([]) if args is None else args
         if env_cfg is None:
             env_cfg, _ = self.get_cfgs(name)
@@ -193,9 +193,19 @@ class TaskRegistry:
                 "pass --num_envs to override."
             )
             env_cfg.env.num_envs = cpu_envs
-        env_cfg.seed = set_seed(seed if seed is not None else -1)
-        env = task_class(cfg=env_cfg, device=device, headless=bool(getattr(args, "headless", False)))
+        env_cfg.seed = seed if seed is not None else -1
+        env = self.build_env(name, env_cfg, device, headless=bool(getattr(args, "headless", False)))
         return env, env_cfg
+
+    def build_env(self, name: str, env_cfg: Any, device: str, headless: bool = True) -> Any:
+        """The task's env from a finished ``env_cfg`` on ``device`` (a concrete ``"cpu"`` / ``"cuda:N"``), with no
+        command line: no overrides, no CPU cap of ``num_envs``, no torchrun checks (``make_env`` does those first).
+
+        Seeds python, numpy and torch with ``env_cfg.seed`` (``-1``: a random seed, written back to it).
+        """
+        task_class = self.get_task_class(name)
+        env_cfg.seed = set_seed(env_cfg.seed)
+        return task_class(cfg=env_cfg, device=device, headless=headless)
 
     def make_alg_runner(
         self,
@@ -227,10 +237,7 @@ class TaskRegistry:
 
         info = dist_info_from_env()
         device, seed = configure_distributed(args, info, base_seed=getattr(train_cfg, "seed", None))
-        env_seed = getattr(getattr(env, "cfg", None), "seed", None)
-        if isinstance(env_seed, int) and env_seed >= 0:
-            train_cfg.seed = env_seed  # the seed make_env actually used (already per rank)
-        elif seed is not None:
+        if not _take_env_seed(env, train_cfg) and seed is not None:
             train_cfg.seed = seed
 
         default_root = getattr(args, "logdir", None) or DEFAULT_LOG_ROOT
@@ -252,8 +259,7 @@ class TaskRegistry:
         if log_root is not None and info.is_main:
             log_dir = make_log_dir(log_root, runner_cfg.experiment_name, getattr(runner_cfg, "run_name", "") or "")
         try:
-            runner_class = resolve_runner_class(getattr(train_cfg, "runner_class_name", None))
-            runner = runner_class(env, train_cfg_to_rsl_rl(train_cfg), log_dir=log_dir, device=device)
+            runner = _new_runner(env, train_cfg, log_dir, device)
             if hasattr(runner, "add_git_repo_to_log"):
                 runner.add_git_repo_to_log(STS_GYM_ROOT_DIR)
             write_run_configs(
@@ -269,6 +275,31 @@ class TaskRegistry:
                 shutil.rmtree(log_dir, ignore_errors=True)
             raise
         return runner, train_cfg
+
+    def build_runner(self, env: Any, train_cfg: Any, device: str | None = None) -> Any:
+        """A runner for ``env`` to load a checkpoint into and act with (evaluation, playback), with no command
+        line: no run folder, no config files, no resume; ``train_cfg.seed`` becomes the env's seed.
+
+        ``device`` defaults to ``env.device``; the class is ``train_cfg.runner_class_name``, as in ``make_alg_runner``.
+        """
+        _take_env_seed(env, train_cfg)
+        return _new_runner(env, train_cfg, None, str(env.device) if device is None else device)
+
+
+def _take_env_seed(env: Any, train_cfg: Any) -> bool:
+    """``train_cfg.seed = env.cfg.seed`` (the seed the env was built with, already per rank) when that is a resolved
+    seed (>= 0); returns whether it was."""
+    env_seed = getattr(getattr(env, "cfg", None), "seed", None)
+    if isinstance(env_seed, int) and env_seed >= 0:
+        train_cfg.seed = env_seed
+        return True
+    return False
+
+
+def _new_runner(env: Any, train_cfg: Any, log_dir: str | None, device: str) -> Any:
+    """An instance of ``train_cfg.runner_class_name`` over ``env`` with the rsl-rl form of ``train_cfg``."""
+    runner_class = resolve_runner_class(getattr(train_cfg, "runner_class_name", None))
+    return runner_class(env, train_cfg_to_rsl_rl(train_cfg), log_dir=log_dir, device=device)
 
 
 task_registry = TaskRegistry()
