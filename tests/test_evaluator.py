@@ -13,7 +13,9 @@ import torch
 import sts_gym.envs  # noqa: F401
 from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import SCHEMA, Protocol, assign_poses, evaluate
+from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate
+from sts_gym.eval.result import SCHEMA
+from sts_gym.eval.trials import Protocol
 from sts_gym.eval.mujoco_c import MujocoCSim
 from sts_gym.envs.base.sim import BatchedSim
 from sts_gym.scripts.evaluate import main as evaluate_main
@@ -21,6 +23,7 @@ from sts_gym.scripts.train import train
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.pose_library import read_library_file, save_library
 from sts_gym.utils.cli import get_args
+from sts_gym.utils.seeding import MAX_SEED
 from sts_gym.utils.task_registry import task_registry
 
 STEPS = 30
@@ -286,3 +289,25 @@ def test_bad_backend_is_rejected(capsys):
     with pytest.raises(SystemExit):
         evaluate_main(["--backend", "bullet"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_eval_request_checks_its_arguments(tmp_path):
+    """evaluate()'s first step: bad arguments fail before any config, library or env is built."""
+    ckpt = tmp_path / "model_0.pt"
+    ckpt.write_bytes(b"")
+    ok = {"checkpoint": str(ckpt), "device": "cpu"}
+    request = EvalRequest(**ok, seed=-1, overrides=("control.joint_frictionloss=0",))
+    assert request.checkpoint == ckpt and request.device == "cpu" and 0 <= request.seed <= MAX_SEED
+    assert request.overrides == ["control.joint_frictionloss=0"] and request.protocol == Protocol()
+    for bad, message in [
+        ({"resets": 0}, "resets must be >= 1"),
+        ({"backend": "bullet"}, "backend must be 'warp' or 'mujoco'"),
+        ({"trace": "some"}, "trace must be 'none', 'lanes' or 'all'"),
+        ({"checkpoint": tmp_path / "missing.pt"}, "checkpoint not found"),
+        ({"lanes": 2, "seat_heights": [0.3]}, "--lanes 2 conflicts with 1 --seat-heights"),
+        ({"seat_heights": []}, "seat_heights is empty"),
+        ({"seed": -2}, r"seed must be -1 \(random\)"),
+        ({"device": "tpu"}, "Unknown device"),
+    ]:
+        with pytest.raises((ValueError, FileNotFoundError), match=message):
+            EvalRequest(**{**ok, **bad})

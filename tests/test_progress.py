@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import sts_gym.envs  # noqa: F401
-from sts_gym.eval.evaluator import Protocol, run_trials
+from sts_gym.eval.trials import Protocol, run_trials
 from sts_gym.scripts import benchmark
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.cli import get_args

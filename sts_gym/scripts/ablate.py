@@ -21,7 +21,8 @@ from pathlib import Path
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import Protocol, add_protocol_args, check_protocol_args, default_resets, evaluate
+from sts_gym.eval.evaluator import add_protocol_args, check_protocol_args, default_resets, evaluate
+from sts_gym.eval.trials import Protocol
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs
 from sts_gym.utils.task_registry import task_registry

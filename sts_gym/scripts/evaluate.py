@@ -23,14 +23,9 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import (  # noqa: E402
-    Protocol,
-    add_protocol_args,
-    check_protocol_args,
-    default_resets,
-    evaluate,
-    write_result,
-)
+from sts_gym.eval.evaluator import add_protocol_args, check_protocol_args, default_resets, evaluate  # noqa: E402
+from sts_gym.eval.result import write_result  # noqa: E402
+from sts_gym.eval.trials import Protocol  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
@@ -89,7 +84,6 @@ def main(argv: list[str] | None = None) -> dict:
             device=args.device,
             seed=seed,
             trace="lanes" if args.figures else "none",
-            logdir=args.logdir,
             overrides=args.overrides,
             progress=False if args.no_progress else None,
         )

@@ -1,0 +1,96 @@
+"""What one evaluation produced (`EvalResult`) and its files: `<stem>.json` (schema `SCHEMA`) and `<stem>.md`."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from sts_gym.eval import metrics
+
+SCHEMA = "sts_gym.evaluation/1"
+
+
+@dataclass
+class EvalResult:
+    """Everything one evaluation produced; `to_json()` is what the CLI writes."""
+
+    summary: dict
+    per_trial: dict[str, Tensor]
+    lane: Tensor
+    pose_index: Tensor
+    seat_height: Tensor
+    terminated: Tensor
+    success: Tensor
+    steps: Tensor
+    lane_heights: list[float]
+    trace: dict[str, Tensor] = field(default_factory=dict)
+    trace_envs: list[int] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+    env_info: dict = field(default_factory=dict, repr=False)  # what the figures need from the env (not saved)
+
+    @property
+    def overall(self) -> dict:
+        return self.summary["overall"]
+
+    def table_rows(self, name: str = "Full") -> dict[str, dict]:
+        rows = {name: self.overall}
+        for lane, row in self.summary["lanes"].items():
+            rows[f"lane {lane} (seat {self.lane_heights[int(lane)]:.3f} m)"] = row
+        return rows
+
+    def markdown(self, name: str = "Full") -> str:
+        return metrics.markdown_table(self.table_rows(name))
+
+    def to_json(self, name: str = "Full") -> dict:
+        trials = {
+            "lane": self.lane.tolist(),
+            "pose_index": self.pose_index.tolist(),
+            "seat_height": self.seat_height.tolist(),
+            "terminated": self.terminated.tolist(),
+            "success": self.success.tolist(),
+            "steps": self.steps.tolist(),
+            **{k: v.tolist() for k, v in self.per_trial.items()},
+        }
+        out = {
+            "schema": SCHEMA,
+            **self.meta,
+            "lane_heights": list(self.lane_heights),
+            "summary": self.summary,
+            "table_markdown": self.markdown(name),
+            "trials": trials,
+        }
+        return _json_safe(out)
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN/inf -> None (strict JSON), numpy/tensors -> Python."""
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (torch.Tensor, np.ndarray)):
+        return _json_safe(x.tolist())
+    if isinstance(x, np.generic):
+        return _json_safe(x.item())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_result(
+    result: EvalResult, out_dir: str | Path, name: str = "Full", stem: str = "evaluation"
+) -> tuple[Path, Path]:
+    """`<out>/<stem>.json` and `<out>/<stem>.md`."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    js, md = out / f"{stem}.json", out / f"{stem}.md"
+    js.write_text(json.dumps(result.to_json(name), indent=2, allow_nan=False))
+    md.write_text(result.markdown(name) + "\n")
+    return js, md

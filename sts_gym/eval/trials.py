@@ -1,0 +1,178 @@
+"""The evaluator's rollout (Sec. 3, Table 3): every trial is one env of one batch, its figures running sums.
+
+A trial starts from a fresh seated pose of its chair lane and runs until its first termination or the time-out
+(2000 steps); later steps of that env (the env auto-resets it) are ignored. Per-trial figures are accumulated on
+the device as running sums, with the conventions of `sts_gym.eval.metrics` (which `summarise` and
+`markdown_table` turn into Table 3):
+
+* alive steps: every step up to and including the trial's last one (its termination or time-out step);
+* action jitter mean_t ||a_t - a_{t-1}||_1 (a_{-1} = 0), DoF jitter mean_t ||q_t - q_{t-1}||_1 (q_{-1} = the
+  seated start);
+* S_tau: fraction of steps with every commanded PD torque within the actuator limits; S_q: every joint in range;
+* energy: sum over the first 4 s of sum_j |tau_j qdot_j| dt with the applied (saturated) actuator force, sampled
+  once per control step (dt = 0.02 s; see `sts_gym.eval.evaluator.NOTES`);
+* t_stand: first time (s, step t at (t + 1) dt) the head reaches the gate; capture-point fraction: steps with
+  com_xy + v_xy / sqrt(g / z_com) inside the foot support polygon;
+* balanced success: not terminated and, at every step of the final 1 s, head > gate, ||v_com_xy|| < 0.15 m/s,
+  trunk tilt < 0.4 rad.
+
+The quantities of the step where a trial ends are read by a step observer (`env.step_observers`) that runs after
+termination and rewards but before the env resets that trial, so they are the trial's own, not the next
+episode's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+from torch import Tensor
+
+from sts_gym.envs.base.humanoid import NonFiniteWatch
+from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.utils.progress import progress_bar
+
+
+@dataclass
+class Protocol:
+    """Thresholds of the paper's evaluation (g1_29dof_figures.json, paper_protocol_figures)."""
+
+    steps: int = 2000  # episode length in control steps (40 s at 50 Hz)
+    head_gate: float = 1.2706  # m, 0.96 h_stand
+    final_window_s: float = 1.0
+    com_speed_max: float = 0.15  # m/s, horizontal COM speed
+    trunk_tilt_max: float = 0.4  # rad
+    energy_window_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        if int(self.steps) < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+
+
+TRACE_KEYS = (
+    "qpos", "dof_pos", "dof_vel", "actions", "torques_cmd", "applied_torques", "head_height", "com", "com_vel",
+    "trunk_tilt", "touch_force", "touch_pos", "foot_corner_contact", "cop", "hull_centroid", "alive",
+)
+
+
+class TrialAccumulator:
+    """Per-trial running sums on the device; optionally the full time series of a few envs (`trace_envs`)."""
+
+    def __init__(self, env, protocol: Protocol, trace_envs: Tensor | None = None):
+        n, dev = env.num_envs, env.device
+        self.protocol = protocol
+        self.dt = float(env.dt)
+        self.num_envs = n
+        self.final_steps = min(int(round(protocol.final_window_s / self.dt)), protocol.steps)
+        self.energy_steps = int(round(protocol.energy_window_s / self.dt))
+        self.t = 0  # control steps recorded so far (every trial starts at step 0 together)
+        zeros = lambda dtype=torch.float32: torch.zeros(n, dtype=dtype, device=dev)  # noqa: E731
+        self.active = torch.ones(n, dtype=torch.bool, device=dev)  # not finished before the current step
+        self.terminated = zeros(torch.bool)
+        self.timed_out = zeros(torch.bool)
+        self.alive_steps = zeros()
+        self.sums = {k: zeros() for k in ("action_jitter", "dof_jitter", "S_tau", "S_q", "energy_J", "capture_inside")}
+        self.first_stand = torch.full((n,), -1, dtype=torch.long, device=dev)
+        self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
+        self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
+        self.trace_envs = None if trace_envs is None else torch.as_tensor(trace_envs, device=dev).long()
+        self.trace: dict[str, list[Tensor]] = {k: [] for k in TRACE_KEYS} if self.trace_envs is not None else {}
+
+    def record(self, env) -> None:
+        """One control step; called with the post-physics, pre-reset state of every env."""
+        p, act = self.protocol, self.active
+        m = act.float()
+        q = env.dof_pos
+        self.alive_steps += m
+        s = self.sums
+        s["action_jitter"] += m * (env.actions - env.last_actions).abs().sum(dim=1)
+        s["dof_jitter"] += m * (q - self.q_prev).abs().sum(dim=1)
+        s["S_tau"] += m * (env.torques_cmd.abs() <= env.torque_limits).all(dim=1).float()
+        s["S_q"] += m * ((q >= env.q_low) & (q <= env.q_high)).all(dim=1).float()
+        if self.t < self.energy_steps:
+            s["energy_J"] += m * (env.applied_torques * env.dof_vel).abs().sum(dim=1) * self.dt
+        cp = capture_point(env.com, env.com_vel)
+        inside = point_in_support_polygon(cp, env.touch_pos[:, :8, :2], env.foot_corner_contact)
+        s["capture_inside"] += m * inside.float()
+        head = env.head_height
+        reached = act & (head >= p.head_gate) & (self.first_stand < 0)
+        self.first_stand.masked_fill_(reached, self.t)
+        balanced = (
+            (head > p.head_gate)
+            & (torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
+            & (env.trunk_tilt.abs() < p.trunk_tilt_max)
+        )
+        run = torch.where(balanced, self.balanced_run + 1, torch.zeros_like(self.balanced_run))
+        self.balanced_run = torch.where(act, run, self.balanced_run)
+        self.q_prev = q.clone()
+
+        if self.trace_envs is not None:
+            self._trace(env)
+        self.terminated |= act & env.terminated_buf
+        self.timed_out |= act & env.time_out_buf & ~env.terminated_buf
+        self.active = act & ~env.reset_buf
+        self.t += 1
+
+    def _trace(self, env) -> None:
+        i = self.trace_envs
+        values = {
+            "qpos": env.sim.qpos, "dof_pos": env.dof_pos, "dof_vel": env.dof_vel, "actions": env.actions,
+            "torques_cmd": env.torques_cmd, "applied_torques": env.applied_torques, "head_height": env.head_height,
+            "com": env.com, "com_vel": env.com_vel, "trunk_tilt": env.trunk_tilt, "touch_force": env.touch_force,
+            "touch_pos": env.touch_pos, "foot_corner_contact": env.foot_corner_contact, "cop": env.cop,
+            "hull_centroid": env.hull_centroid, "alive": self.active,  # alive: this step belongs to the trial
+        }
+        for k, v in values.items():
+            self.trace[k].append(v[i].clone())
+
+    @property
+    def all_finished(self) -> Tensor:
+        return ~self.active.any()
+
+    def success(self) -> Tensor:
+        """(N,) balanced success: not terminated, timed out, balanced over the whole final window."""
+        return ~self.terminated & self.timed_out & (self.balanced_run >= self.final_steps)
+
+    def per_trial(self) -> dict[str, Tensor]:
+        """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]` (NaN where undefined)."""
+        n = self.alive_steps
+        out = {k: v / n for k, v in self.sums.items() if k != "energy_J"}
+        out["energy_J"] = self.sums["energy_J"].clone()
+        t = (self.first_stand + 1).float() * self.dt
+        out["t_stand_s"] = torch.where(self.first_stand >= 0, t, torch.full_like(t, math.nan))
+        return out
+
+    def stacked_trace(self) -> dict[str, Tensor]:
+        """(T, K, ...) time series of the traced envs (empty dict if none)."""
+        return {k: torch.stack(v) for k, v in self.trace.items() if v}
+
+
+def run_trials(env: Any, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
+               early_exit_interval: int = 50, progress: bool | None = None) -> TrialAccumulator:
+    """Reset every env and roll `policy` for `protocol.steps` steps (earlier if every trial has fallen).
+
+    Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf. `progress`: a bar of
+    the steps done (None: only when stdout is a terminal).
+    """
+    with torch.no_grad():
+        obs = env.reset()
+        acc = TrialAccumulator(env, protocol, trace_envs)
+        watch = NonFiniteWatch(env)
+        env.step_observers.append(acc.record)
+        bar = progress_bar(total=protocol.steps, desc="evaluation", unit="step", show=progress)
+        try:
+            for t in range(protocol.steps):
+                obs, _, _, _ = env.step(policy(obs))
+                watch.record(env)
+                bar.update()
+                if early_exit_interval and (t + 1) % early_exit_interval == 0:
+                    watch.check()
+                    if bool(acc.all_finished):
+                        break
+        finally:
+            bar.close()
+            env.step_observers.remove(acc.record)
+        watch.check()
+    return acc
