@@ -411,7 +411,7 @@ def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     g.add_argument("--steps", type=int, default=Protocol.steps, help="episode length in control steps (default 2000)")
     g.add_argument("--seat-heights", dest="seat_heights", type=float, nargs="+", default=None,
                    help="evaluate these seat tops (m), one lane each, seated starts drawn by the IK generator")
-    g.add_argument("--backend", choices=("warp", "mujoco"), default="warp",
+    g.add_argument("--backend", choices=BACKENDS, default="warp",
                    help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads")
     g.add_argument("--out", type=str, default=None, help="output folder (default: <run>/evaluation)")
     g.add_argument("--no-progress", dest="no_progress", action="store_true",
