@@ -22,8 +22,8 @@ if __package__ in (None, ""):
 
 from sts_gym.sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS  # noqa: E402
 from sts_gym.sts.poses import generator, library  # noqa: E402
+from sts_gym.utils.cli import exit_on_user_error  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
-from sts_gym.utils.helpers import exit_on_user_error  # noqa: E402
 
 
 def output_path(out: Path | None, force: bool) -> Path:
