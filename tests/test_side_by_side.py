@@ -6,6 +6,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -80,3 +81,26 @@ def test_two_variants_train_side_by_side_and_are_summarised(tmp_path):
                 for p in (tmp_path / "g1_sts").iterdir()}
     assert env_cfgs["global"]["curriculum"]["mode"] == "global" and env_cfgs["base"]["curriculum"]["mode"] == "per_env"
     assert "| base |" in (out / "summary.md").read_text()
+
+
+def test_variants_resume_side_by_side_from_a_shipped_checkpoint(tmp_path):
+    shipped = Path(STS_GYM_ROOT_DIR) / "resources" / "policies" / "g1_sts" / "model.pt"
+    code = side_by_side.main(["--num_envs", "2", "--max_iterations", "1", "--device", "cpu", "--logdir", str(tmp_path),
+                              "--warmup_iterations", "0", "--resume_from", str(shipped), "--variant", "ent0:"
+                              "train.algorithm.entropy_coef=0.0"])
+    assert code == 0
+    (out,) = (tmp_path / "side_by_side").iterdir()
+    assert [p.name for p in (out / "init").iterdir()] == ["model_500.pt"]
+    report = json.loads((out / "summary.json").read_text())
+    assert report["resume_from"] == str(shipped) and report["variants"][0]["returncode"] == 0
+    with open(out / "ent0_curves.csv") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [501]  # the iteration count goes on
+
+
+def test_resuming_from_a_file_that_is_not_a_checkpoint_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not a checkpoint")
+    with pytest.raises(SystemExit) as e:
+        side_by_side.main(["--logdir", str(tmp_path / "logs"), "--resume_from", str(bad), "--variant", "a"])
+    assert e.value.code == 2 and "--resume_from" in capsys.readouterr().err
+    assert not any((tmp_path / "logs" / "side_by_side").iterdir())

@@ -7,6 +7,9 @@ than one. Each variant is its own `train.py` process (its own run folder, Tensor
     python sts_gym/scripts/side_by_side.py --num_envs 4096 --max_iterations 600 \\
         --variant default --variant no_friction:control.joint_frictionloss=0 \\
         --variant global_gate:curriculum.mode='global'
+    # the next chunk of a shipped checkpoint, two ways side by side (each a copy of its optimiser and curriculum)
+    python sts_gym/scripts/side_by_side.py --resume_from resources/policies/g1_sts/model.pt \\
+        --variant ent0:train.algorithm.entropy_coef=0.0 --variant ent005 -- --max_minutes 15
     # aggregate env-steps/s of 1, 2 and 4 concurrent trainings of one config
     python sts_gym/scripts/side_by_side.py --concurrency 1 2 4 --num_envs 4096 --max_iterations 40
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -64,6 +68,25 @@ def launch(name: str, overrides: list[str], args: argparse.Namespace, out_dir: P
     log = open(log_path, "w")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True), log_path
+
+
+def stage_checkpoint(checkpoint: Path, out_dir: Path) -> Path:
+    """Copy ``checkpoint`` (any file name) as ``<out_dir>/init/model_<its iteration>.pt``, where ``--resume
+    --load_run`` finds it; returns that run folder. Raises ValueError if it is not an rsl-rl checkpoint."""
+    from sts_gym.utils.checkpoints import CheckpointError, read_checkpoint
+
+    if not checkpoint.is_file():
+        raise ValueError(f"--resume_from {checkpoint}: no such file")
+    try:
+        state = read_checkpoint(str(checkpoint))
+    except CheckpointError as e:
+        raise ValueError(f"--resume_from: {e}") from e
+    if not isinstance(state, dict) or not isinstance(state.get("iter"), int):
+        raise ValueError(f"--resume_from {checkpoint}: not an rsl-rl checkpoint (no integer 'iter')")
+    run = out_dir / "init"
+    run.mkdir()
+    shutil.copyfile(checkpoint, run / f"model_{state['iter']}.pt")
+    return run
 
 
 def run_dir_of(logdir: str, experiment: str, run_name: str) -> Path | None:
@@ -138,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default=None)
     parser.add_argument("--warmup_iterations", type=int, default=5, help="iterations left out of the median")
     parser.add_argument("--logdir", default=DEFAULT_LOG_ROOT)
+    parser.add_argument("--resume_from", type=Path, default=None,
+                        help="start every variant from this checkpoint (e.g. resources/policies/g1_sts/model.pt)")
     args = parser.parse_args(own)
     if not args.variant and not args.concurrency:
         parser.error("give --variant (one or more) or --concurrency K [K ...]")
@@ -158,7 +183,15 @@ def main(argv: list[str] | None = None) -> int:
     stamp = datetime.now().strftime(RUN_TIMESTAMP_FORMAT)
     out_dir = Path(args.logdir) / "side_by_side" / stamp
     out_dir.mkdir(parents=True, exist_ok=False)
-    report: dict = {"task": args.task, "num_envs": args.num_envs, "extra_train_args": extra}
+    if args.resume_from is not None:
+        try:
+            init = stage_checkpoint(args.resume_from, out_dir)
+        except ValueError as e:
+            shutil.rmtree(out_dir)
+            parser.error(str(e))
+        extra = ["--resume", "--load_run", str(init.resolve()), *extra]
+    report: dict = {"task": args.task, "num_envs": args.num_envs, "extra_train_args": extra,
+                    "resume_from": None if args.resume_from is None else str(args.resume_from)}
     t0 = time.perf_counter()
     if specs:
         report["variants"] = run_group(specs, args, out_dir, extra, f"sbs{stamp[-8:].replace('-', '')}")
