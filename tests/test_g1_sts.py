@@ -381,3 +381,20 @@ def test_a_target_margin_wider_than_a_joint_range_is_an_error():
     cfg.control.target_limit_margin = 1.0
     with pytest.raises(ValueError, match="target_limit_margin must be in"):
         make_env(cfg, n=1)
+
+
+def test_episodes_below_the_final_level_are_short_and_at_it_the_papers_length():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.env.episode_length_s = 0.1  # 5 control steps at the final level
+    cfg.curriculum.episode_length_below_top_s = 0.04  # 2 below it
+    env = make_env(cfg, n=2)
+    top = env.curriculum.top_level
+    env.curriculum.level.copy_(torch.tensor([0, top]))
+    env.reset_idx(torch.ones(2, dtype=torch.bool))
+    assert env.episode_limit.tolist() == [2, 5]
+    ends = [env.step(torch.zeros(2, 29))[2].clone() for _ in range(2)]
+    assert ends[-1].tolist()[0] and not ends[-1].tolist()[1]
+    env.set_evaluation_mode()  # the evaluator's trials all run the protocol's length
+    assert (env.episode_limit == env.max_episode_length).all()
+    env.reset_idx(torch.ones(2, dtype=torch.bool))
+    assert (env.episode_limit == env.max_episode_length).all()

@@ -126,6 +126,8 @@ class Humanoid(BaseTask):
         self.targets = torch.zeros(n, na, device=dev)
         self.torques_cmd = torch.zeros(n, na, device=dev)  # unclipped PD torque at the start of the control step
         self.beta_max = torch.ones(n, device=dev)
+        # Per-env time-out in control steps, at most max_episode_length: a task may shorten it per env at reset.
+        self.episode_limit = torch.full((n,), self.max_episode_length, dtype=torch.long, device=dev)
         self.terminated_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self.nonfinite_buf = torch.zeros(n, dtype=torch.bool, device=dev)  # NaN/inf action or joint state this step
         self._nonfinite_action = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -215,7 +217,7 @@ class Humanoid(BaseTask):
         task_failed = self.task_terminations()
         if task_failed is not None:
             self.terminated_buf = self.terminated_buf | task_failed
-        self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) & ~self.nonfinite_buf
+        self.time_out_buf = (self.episode_length_buf >= self.episode_limit) & ~self.nonfinite_buf
         self.reset_buf = self.terminated_buf | self.time_out_buf
 
     def task_terminations(self) -> torch.Tensor | None:

@@ -126,6 +126,11 @@ class G1Sts(Humanoid):
         self.seated_timeout_steps = None if timeout is None else int(round(timeout / dt))
         self.seated_timeout_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self._seated_timeouts_since_log = torch.zeros((), device=dev)
+        below_top = self.cfg.curriculum.episode_length_below_top_s
+        self.climbing_episode_steps = min(
+            self.max_episode_length if below_top is None else max(int(round(below_top / dt)), 1),
+            self.max_episode_length,
+        )
 
     def _init_brace_pairs(self) -> None:
         """Geom pairs (environment, non-foot robot geom) whose contacts the anti-brace term counts."""
@@ -169,6 +174,7 @@ class G1Sts(Humanoid):
         self.evaluation = True
         self.curriculum.freeze(f_max=0.0)
         self.seated_timeout_steps = None
+        self.episode_limit.fill_(self.max_episode_length)
         self.beta_max.copy_(self.curriculum.beta_max)
         self.cfg.noise.add_noise = False
         if lanes is not None:
@@ -200,6 +206,10 @@ class G1Sts(Humanoid):
         )
         self.sim.set_static_geom_pos(self.seat_geom, seat_pos)
         self.curriculum.reset_envs(mask)
+        if not self.evaluation:
+            at_top = self.curriculum.level == self.curriculum.top_level
+            limit = torch.where(at_top, self.max_episode_length, self.climbing_episode_steps)
+            self.episode_limit.copy_(torch.where(mask, limit, self.episode_limit))
         self.first_standing_step.masked_fill_(mask, self._never)
         self.assist_scale.masked_fill_(mask, 1.0)
 

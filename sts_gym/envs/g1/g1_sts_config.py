@@ -47,9 +47,8 @@ class G1StsCfg(HumanoidCfg):
         # reach it in fewer env steps; 4096 got 24% of its envs there in 50M steps (README, Results). 16384 envs
         # step faster (README, Performance) but need four times the env steps for the same climb.
         num_envs = 4096
-        # Training episodes: 12 s (600 steps) instead of the paper's 40 s, so each env meets the gate every 12 s
-        # of simulation; the rise takes about 4 s, and time-outs are bootstrapped. The evaluator runs 40 s.
-        episode_length_s = 12.0
+        # The paper's 40 s, for envs at the final curriculum level; below it, curriculum.episode_length_below_top_s.
+        episode_length_s = 40.0
         log_interval = 24  # steps between published episode statistics (one rsl-rl rollout)
 
     class asset(HumanoidCfg.asset):
@@ -133,6 +132,11 @@ class G1StsCfg(HumanoidCfg):
             (-1.0e9, [0, 1, 2, 3, 4, 5, 6, 7]),
         ]
         schedule = True  # False: the schedule_off ablation (all lanes from the start, assist decay kept)
+        # Episodes of envs below the final level end after this long (None: env.episode_length_s), so that each
+        # meets the gate every 12 s while it climbs; the rise takes about 4 s and time-outs are bootstrapped. At
+        # the final level an env runs the paper's 40 s: 12 s everywhere taught no long standing (the first trained
+        # policy stood 10-25 s on the taller chairs, then fell; README, Results).
+        episode_length_below_top_s: float | None = 12.0
 
     class rewards(HumanoidCfg.rewards):
         normalize = True  # running return-based reward scaling (the paper trains with reward normalisation)
@@ -250,6 +254,12 @@ class G1StsUnitreeCfg(G1StsCfg):
 
 
 class G1StsCfgPPO(HumanoidCfgPPO):
+    class algorithm(HumanoidCfgPPO.algorithm):
+        # No entropy bonus, as in the paper's (SB3) PPO, whose action std fell from 1.0 to 0.66 and 0.40. With
+        # 0.005 ours rose from 0.8 to 1.56 in 500 iterations (arms and hip roll 1.7-1.9): actions clipped at
+        # +-1 become mostly noise, and the mean action the evaluator plays drifts from what training scored.
+        entropy_coef = 0.0
+
     class runner(HumanoidCfgPPO.runner):
         experiment_name = "g1_sts"
         max_iterations = 3000
