@@ -16,10 +16,10 @@ from sts_gym.eval import metrics
 from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate
 from sts_gym.eval.result import SCHEMA
 from sts_gym.eval.trials import Protocol
-from sts_gym.eval.mujoco_c import MujocoCSim
-from sts_gym.envs.base.sim import BatchedSim
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
+from sts_gym.sim.mujoco_c import MujocoCSim
+from sts_gym.sim.warp import BatchedSim
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.poses.generator import save_library
 from sts_gym.sts.poses.library import read_library_file
@@ -186,7 +186,7 @@ def test_mujoco_c_and_warp_give_the_same_trajectory():
 def test_mujoco_c_sim_has_the_batched_sim_interface():
     import mujoco
 
-    from sts_gym.envs.base.sim import geom_id
+    from sts_gym.sim.ids import geom_id
     from sts_gym.sts.poses.library import default_model_path
 
     mjm = mujoco.MjModel.from_xml_path(str(default_model_path()))

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from sts_gym.envs.base.sim import BatchedSim, ContactBufferOverflow, SimOptions, geom_id, warp_device
+from sts_gym.sim import ContactBufferOverflow, SimOptions, geom_id
+from sts_gym.sim.warp import BatchedSim, warp_device
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "resources" / "robots" / "g1" / "scene_sts.xml"

@@ -25,6 +25,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
 from sts_gym.eval.result import EvalResult
 from sts_gym.eval.trials import Protocol, TrialAccumulator, run_trials
+from sts_gym.sim import BACKENDS as SIM_BACKENDS
 from sts_gym.sts.poses.generator import generate
 from sts_gym.sts.poses.library import PoseLibrary, read_library_file
 from sts_gym.utils.devices import resolve_device
@@ -102,7 +103,7 @@ def library_for_seat_heights(
 # The evaluation, step by step: check the request, build the env, load the policy, run the trials, report
 # ==============================================================================================================
 
-BACKENDS = ("warp", "mujoco")
+BACKENDS = tuple(SIM_BACKENDS)  # the simulators `sts_gym.sim.make_sim` builds (the env calls it)
 TRACE_MODES = ("none", "lanes", "all")
 
 
@@ -130,7 +131,7 @@ class EvalRequest:
         if self.resets < 1:
             raise ValueError(f"resets must be >= 1, got {self.resets}")
         if self.backend not in BACKENDS:
-            raise ValueError(f"backend must be 'warp' or 'mujoco', got {self.backend!r}")
+            raise ValueError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {self.backend!r}")
         if self.trace not in TRACE_MODES:
             raise ValueError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
         self.checkpoint = Path(self.checkpoint)
@@ -370,7 +371,7 @@ def evaluate(
         lanes: evaluate lanes 0..lanes-1 of the task's pose library (default: all); not with `seat_heights`.
         resets: trials per lane.
         seat_heights: evaluate these seat tops instead (one lane each, seated starts from the IK generator).
-        backend: "warp" (MuJoCo Warp) or "mujoco" (MuJoCo's C simulator, `MujocoCSim`).
+        backend: "warp" (MuJoCo Warp) or "mujoco" (MuJoCo's C simulator), as `sts_gym.sim.BACKENDS`.
         trace: "none", "lanes" (full time series of the first trial of each lane, for figures) or "all".
         logdir: not used (an evaluation makes no run folder); kept for callers that pass it.
         early_exit: stop stepping once every trial has ended (False: always run `protocol.steps`, for timing).
@@ -394,9 +395,7 @@ def evaluate(
         acc, rollout_s = run_timed_trials(env, policy, request, layout)
         return make_report(request, env, policy, layout, acc, WallTimes(started, rollout_s, starts.generation_s))
     finally:
-        close = getattr(env.sim, "close", None)
-        if close is not None:
-            close()
+        env.sim.close()
 
 
 # ==============================================================================================================

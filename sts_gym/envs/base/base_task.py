@@ -10,7 +10,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.envs.base.sim import BatchedSim, SimOptions
+from sts_gym.sim import SimOptions, Simulator, make_sim
 
 
 class BaseTask(VecEnv):
@@ -51,20 +51,14 @@ class BaseTask(VecEnv):
         self.configure_model(mjm)
         return mjm
 
-    def make_sim(self):
-        """The batched simulator: MuJoCo Warp (default) or MuJoCo's C simulator (cfg.sim.backend = "mujoco")."""
+    def make_sim(self) -> Simulator:
+        """The batched simulator of cfg.sim.backend: "warp" (MuJoCo Warp, the default) or "mujoco" (MuJoCo's C
+        simulator); `sts_gym.sim.make_sim` names the known backends if it is neither."""
         cfg = self.cfg.sim
         options = SimOptions(
             nconmax=cfg.nconmax, njmax=cfg.njmax, substeps=cfg.substeps, use_cuda_graph=cfg.use_cuda_graph
         )
-        backend = getattr(cfg, "backend", "warp")
-        if backend == "warp":
-            return BatchedSim(self.mj_model, self.num_envs, self.device, options)
-        if backend == "mujoco":
-            from sts_gym.eval.mujoco_c import MujocoCSim
-
-            return MujocoCSim(self.mj_model, self.num_envs, self.device, options)
-        raise ValueError(f"cfg.sim.backend must be 'warp' or 'mujoco', got {backend!r}")
+        return make_sim(getattr(cfg, "backend", "warp"), self.mj_model, self.num_envs, self.device, options)
 
     def configure_model(self, mjm: mujoco.MjModel) -> None:
         """Edit the host model before it goes to the device (gains, options)."""

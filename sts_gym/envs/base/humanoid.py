@@ -19,7 +19,7 @@ from tensordict import TensorDict
 from sts_gym.envs.base.base_task import BaseTask
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.configs import class_to_dict
-from sts_gym.envs.base.sim import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
+from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
 
 GRAVITY = 9.81

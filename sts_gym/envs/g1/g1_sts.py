@@ -9,7 +9,7 @@ import torch
 
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
-from sts_gym.envs.base.sim import geom_id, sensor_slice, site_id
+from sts_gym.sim.ids import geom_id, sensor_slice, site_id
 from sts_gym.sts.cop import centre_of_pressure, support_hull_centroid
 from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum

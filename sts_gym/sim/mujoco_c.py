@@ -1,4 +1,4 @@
-"""MuJoCo's C simulator behind the interface of `sts_gym.envs.base.sim.BatchedSim` (sim-to-sim checks).
+"""MuJoCo C backend: MuJoCo's C simulator behind the `Simulator` interface (sim-to-sim checks against Warp).
 
 One `MjModel` copy and one `MjData` per world, stepped on CPU threads (`mj_step` releases the GIL). The env sees
 float32 torch mirror tensors, as with the Warp backend; they are synchronised with the float64 MjData around every
@@ -25,7 +25,9 @@ import mujoco
 import numpy as np
 import torch
 
-from sts_gym.envs.base.sim import ContactBufferOverflow, SimOptions, WorldFieldsMixin
+from sts_gym.sim.base import SimBase
+from sts_gym.sim.interface import SimOptions
+from sts_gym.sim.overflow import Overflow
 
 # Fields the env may write; synchronised into MjData (only the rows that changed) before every call.
 _STATE_FIELDS = ("qpos", "qvel", "ctrl", "qacc", "qacc_warmstart", "qfrc_applied", "xfrc_applied", "time")
@@ -34,12 +36,19 @@ _DERIVED_FIELDS = (
     "xpos", "xquat", "xipos", "site_xpos", "site_xmat", "geom_xpos", "subtree_com", "cvel", "sensordata",
     "actuator_force",
 )
-_POOL_OVERFLOW_BIT = 1 << 8  # our own bit: the contact pool mirror ran full (MuJoCo's warnings use bits 0..7)
-_WARNINGS = (mujoco.mjtWarning.mjWARN_CONTACTFULL, mujoco.mjtWarning.mjWARN_CNSTRFULL)
+# MuJoCo's arena warnings -> `Overflow` (the contact pool mirror running full is CONTACT_POOL, set in _publish).
+_WARNINGS = {
+    mujoco.mjtWarning.mjWARN_CONTACTFULL: Overflow.CONTACTS,
+    mujoco.mjtWarning.mjWARN_CNSTRFULL: Overflow.CONSTRAINTS,
+}
 
 
-class MujocoCSim(WorldFieldsMixin):
-    """`nworld` MuJoCo C worlds with BatchedSim's attributes and methods (see the module docstring)."""
+class MujocoCSim(SimBase):
+    """`nworld` MuJoCo C worlds behind the `Simulator` interface (see the module docstring)."""
+
+    backend_name = "MuJoCo (C)"
+    # The C solver has no fixed constraint buffer (njmax is only reported): its arena holds contacts and rows.
+    overflow_advice = "Raise cfg.sim.nconmax (the contact pool) or the model's <size memory> (MuJoCo's arena)"
 
     def __init__(self, mjm: mujoco.MjModel, nworld: int, device: str, options: SimOptions | None = None,
                  num_threads: int | None = None):
@@ -78,6 +87,7 @@ class MujocoCSim(WorldFieldsMixin):
         self._host["geom_pos"] = np.repeat(base.geom_pos[None].astype(np.float64), nworld, axis=0)
         self._host["nefc"] = np.zeros(nworld, dtype=np.int64)
         self._host["overflow"] = np.zeros(nworld, dtype=np.int64)
+        self._pool_full = np.zeros(nworld, dtype=bool)  # worlds whose contacts the pool mirror dropped, ever
         self._ncon = np.zeros(nworld, dtype=np.int64)
         self._contact_geom = [np.zeros((0, 2), dtype=np.int64)] * nworld
         self._contact_dist = [np.zeros(0, dtype=np.float64)] * nworld
@@ -107,7 +117,7 @@ class MujocoCSim(WorldFieldsMixin):
 
         self.max_nacon = torch.zeros((), dtype=torch.int32, device=dev)
         self.max_nefc = torch.zeros((), dtype=torch.int32, device=dev)
-        self.overflow_bits = torch.zeros((), dtype=torch.int32, device=dev)
+        self._overflow_seen = Overflow.NONE
         for i in range(nworld):
             self._read_world(i)
         self._publish()
@@ -156,11 +166,7 @@ class MujocoCSim(WorldFieldsMixin):
             h[name][i] = getattr(d, name).reshape(h[name].shape[1:])
         h["geom_pos"][i] = self.models[i].geom_pos
         h["nefc"][i] = d.nefc
-        bits = 0
-        for w in _WARNINGS:
-            if d.warning[w].number > 0:
-                bits |= 1 << int(w)
-        h["overflow"][i] = bits
+        h["overflow"][i] = sum(int(flag) for w, flag in _WARNINGS.items() if d.warning[w].number > 0)
         n = int(d.ncon)
         self._ncon[i] = n
         self._contact_geom[i] = np.array(d.contact.geom[:n], dtype=np.int64).reshape(n, 2)
@@ -184,10 +190,10 @@ class MujocoCSim(WorldFieldsMixin):
             geom[:n] = np.concatenate(self._contact_geom)[:n]
             dist[:n] = np.concatenate(self._contact_dist)[:n]
             world[:n] = np.repeat(np.arange(self.nworld), self._ncon)[:n]
-        overflow = h["overflow"].copy()
         if total > self.naconmax:
             # The C physics is unaffected (MuJoCo's arena holds them); only the pool mirror drops contacts.
-            overflow[world[n - 1]:] |= _POOL_OVERFLOW_BIT
+            self._pool_full[world[n - 1]:] = True
+        overflow = h["overflow"] | np.where(self._pool_full, int(Overflow.CONTACT_POOL), 0)
         self.contact_geom.copy_(torch.from_numpy(geom).to(dev, torch.int32))
         self.contact_dist.copy_(torch.from_numpy(dist).to(dev, torch.float32))
         self.contact_worldid.copy_(torch.from_numpy(world).to(dev, torch.int32))
@@ -197,7 +203,7 @@ class MujocoCSim(WorldFieldsMixin):
         # Usage as the Warp backend reports it: the live pool (capped at its capacity) and rows per world.
         self.max_nacon.fill_(max(int(self.max_nacon), total))
         self.max_nefc.fill_(max(int(self.max_nefc), int(h["nefc"].max())))
-        self.overflow_bits.bitwise_or_(self.overflow.max())
+        self._overflow_seen |= Overflow(int(np.bitwise_or.reduce(overflow)))
 
     def _run(self, op) -> None:
         """Write the env's changes, apply `op(model, data)` to every world on the thread pool, read back."""
@@ -241,27 +247,12 @@ class MujocoCSim(WorldFieldsMixin):
         self._run(op)
 
     # ------------------------------------------------------------------------------------------- overflow
-    def overflow_bits_seen(self) -> int:
-        """MuJoCo C warning bits (not Warp's OverflowType) and our contact-pool bit."""
-        return int(self.overflow_bits)
-
-    def check_overflow(self) -> None:
-        """Raise ContactBufferOverflow if MuJoCo ran out of arena or the contact pool mirror ran full.
-
-        Unlike MuJoCo Warp, the C solver has no fixed constraint buffer (njmax is only reported).
-        """
-        u = self.buffer_usage()
-        if not u["overflow_bits"]:
-            return
-        raise ContactBufferOverflow(
-            f"MuJoCo (C) backend: peak contacts {u['max_contacts_total']} for a contact pool of "
-            f"{u['contact_capacity_total']} (nconmax={self.opt.nconmax} per world), overflow bits "
-            f"{u['overflow_bits']:#x} (bit 8: pool full, so count_contacts missed contacts; lower bits: MuJoCo's "
-            "arena warnings, so the physics dropped contacts). Raise cfg.sim.nconmax (or the model's <size "
-            "memory>) and restart."
-        )
+    def overflow_bits_seen(self) -> Overflow:
+        """MuJoCo's arena warnings seen in any world, as `Overflow`, and a contact pool mirror that ran full."""
+        return self._overflow_seen
 
     def close(self) -> None:
+        """Stop the worker threads."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
