@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import inspect
+import re
 import typing
 from pathlib import Path
 
@@ -45,12 +46,15 @@ def sim(request, mjm):
     s.close()
 
 
-def test_the_protocol_declares_what_the_env_layer_uses():
+def test_the_protocol_declares_everything_the_package_and_the_tests_use_of_a_sim():
+    """Every name read off a sim (`<self or env>.sim.<name>`) in sts_gym/ and tests/ is declared, so no caller
+    leans on one backend."""
     members = protocol_members(Simulator)
-    used = ("qpos qvel ctrl xfrc_applied sensordata site_xpos site_xmat xquat subtree_com geom_xpos actuator_force "
-            "qacc_warmstart step forward kinematics reset_worlds count_contacts set_static_geom_pos buffer_usage "
-            "check_overflow overflow_bits_seen close").split()
-    assert set(used) <= members, set(used) - members
+    pattern = re.compile(r"(?<![\w.])(?:self|env|envs\[\d\])\.sim\.([A-Za-z_]\w*)")
+    used = {m for folder in ("sts_gym", "tests") for path in (ROOT / folder).rglob("*.py")
+            for m in pattern.findall(path.read_text())}
+    assert {"qpos", "sensordata", "step", "check_overflow", "buffer_usage", "close"} <= used
+    assert used <= members, sorted(used - members)
     assert protocol_members(SimState) < members
 
 
