@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import mujoco
 import torch
-import warp as wp
 
 from sts_gym.sim.base import SimBase
 from sts_gym.sim.interface import SimOptions
 from sts_gym.sim.overflow import Overflow
-
-wp.config.quiet = True
-wp.config.log_level = wp.LOG_WARNING
+from sts_gym.utils.quiet_warp import wp
 
 import mujoco_warp as mjw  # noqa: E402  (after Warp's logging is set)
 

@@ -12,7 +12,8 @@ the output is allocated with torch, and the launch goes on the current torch CUD
 from __future__ import annotations
 
 import torch
-import warp as wp
+
+from sts_gym.utils.quiet_warp import wp
 
 __all__ = ["support_hull_centroid_warp"]
 
