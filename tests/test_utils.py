@@ -4,6 +4,7 @@ test_math.py; run folders: test_run_folders.py)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import random
@@ -159,6 +160,23 @@ def test_base_config_instances_do_not_share_mutables():
     a.rewards.tags.append("c")
     assert b.env.num_envs == 8 and b.rewards.tags == ["a", "b"]
     assert EnvCfg.rewards.tags == ["a", "b"]
+
+
+def test_base_config_instances_own_their_dataclass_values_and_set_reaches_dict_keys():
+    @dataclasses.dataclass
+    class Spec:
+        weight: float
+        params: dict = dataclasses.field(default_factory=dict)
+
+    class Cfg(BaseConfig):
+        class terms:
+            a = Spec(1.0, {"k": 2.0})
+
+    x, y = Cfg(), Cfg()
+    update_cfg_from_args(x, None, get_args(["--set", "terms.a.weight=0", "--set", "terms.a.params.k=3"]))
+    assert x.terms.a == Spec(0, {"k": 3}) and y.terms.a == Spec(1.0, {"k": 2.0}) and Cfg.terms.a.weight == 1.0
+    with pytest.raises(ValueError, match=r"terms\.a\.params has no field 'j'; known fields: k"):
+        update_cfg_from_args(x, None, get_args(["--set", "terms.a.params.j=3"]))
 
 
 def test_class_to_dict_roundtrip_and_skips_private_and_methods():

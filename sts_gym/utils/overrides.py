@@ -37,21 +37,40 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return path, value
 
 
+def _fields(node: Any) -> list[str]:
+    if isinstance(node, dict):
+        return sorted(map(str, node))
+    return sorted(k for k in dir(node) if not k.startswith("_") and not inspect.isroutine(getattr(node, k)))
+
+
+def _has(node: Any, name: str) -> bool:
+    if isinstance(node, dict):
+        return name in node
+    return hasattr(node, name) and not name.startswith("_")
+
+
+def _get(node: Any, name: str) -> Any:
+    return node[name] if isinstance(node, dict) else getattr(node, name)
+
+
 def apply_override(cfg: Any, path: list[str], value: Any, text: str) -> None:
-    """Set ``cfg.<path> = value``; the attribute must exist (a typo is an error that lists the known names)."""
+    """Set ``cfg.<path> = value``; the attribute (or, in a dict such as a reward term's ``params``, the key) must
+    exist: a typo is an error that lists the known names."""
     node = cfg
     for i, name in enumerate(path):
-        if not hasattr(node, name) or name.startswith("_"):
+        if not _has(node, name):
             where = ".".join(path[:i]) or "the config"
-            known = sorted(k for k in dir(node) if not k.startswith("_") and not inspect.isroutine(getattr(node, k)))
             raise ConfigOverrideError(
-                f"--set {text!r}: {where} has no field {name!r}; known fields: {', '.join(known)}"
+                f"--set {text!r}: {where} has no field {name!r}; known fields: {', '.join(_fields(node))}"
             )
         if i < len(path) - 1:
-            node = getattr(node, name)
-    if is_config_node(getattr(node, path[-1])):
+            node = _get(node, name)
+    if is_config_node(_get(node, path[-1])):
         raise ConfigOverrideError(f"--set {text!r}: {'.'.join(path)} is a config section; set one of its fields")
-    setattr(node, path[-1], value)
+    if isinstance(node, dict):
+        node[path[-1]] = value
+    else:
+        setattr(node, path[-1], value)
 
 
 def apply_overrides(env_cfg: Any | None, train_cfg: Any | None, overrides: list[str]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import inspect
 from typing import Any
 
@@ -24,8 +25,9 @@ class BaseConfig:
                 num_envs = 512
 
     ``MyDerivedCfg().env.num_envs == 512``. Instances own their data: mutable class
-    attributes (lists, dicts, sets) are deep-copied, so mutating one instance never leaks
-    into the class defaults or into other instances.
+    attributes (lists, dicts, sets, dataclass instances such as ``RewardTerm``) are
+    deep-copied, so mutating one instance never leaks into the class defaults or into other
+    instances.
 
     Every class-valued attribute is treated as a nested config and instantiated, so refer
     to other classes (runners, env classes) by import string, not by the class object.
@@ -45,7 +47,7 @@ class BaseConfig:
                 instance = value()
                 setattr(obj, key, instance)
                 BaseConfig.init_member_classes(instance)
-            elif isinstance(value, (list, dict, set)):
+            elif isinstance(value, (list, dict, set)) or dataclasses.is_dataclass(value):
                 setattr(obj, key, copy.deepcopy(value))
 
     def to_dict(self) -> dict[str, Any]:
