@@ -81,7 +81,7 @@ def test_seated_state_rewards(env):
     env.compute_derived()
     assert (env.stage_mask["rise_low"] == 1).all() and (env.stage_mask["standing"] == 0).all()
     # The seated robot touches the seat with non-foot bodies: the anti-brace term counts them.
-    assert (env._reward_anti_brace() >= 1).all()
+    assert (env.reward_functions["anti_brace"]() >= 1).all()
     # The seat carries most of the weight, and the COP lies between the seat and the feet.
     weight = float(env.mj_model.body_subtreemass[env.root_body]) * 9.81
     seat, feet = env.touch_force[:, 8], env.touch_force[:, :8].sum(dim=1)
@@ -107,11 +107,11 @@ def test_standing_state_rewards(env):
     set_state(env, standing_qpos(env))
     env.q_ref = env.dof_pos.clone()
     assert (env.stage_mask["standing"] == 1).all()
-    torch.testing.assert_close(env._reward_pose(), torch.ones(N))
+    torch.testing.assert_close(env.reward_functions["pose"](), torch.ones(N))
     h = env.head_height
-    torch.testing.assert_close(env._reward_head_height_stand(), torch.exp(-30 * (h - 1.3236) ** 2))
-    assert (env._reward_head_height_stand() > 0.95).all()
-    torch.testing.assert_close(env._reward_survival(), torch.ones(N))
+    torch.testing.assert_close(env.reward_functions["head_height_stand"](), torch.exp(-30 * (h - 1.3236) ** 2))
+    assert (env.reward_functions["head_height_stand"]() > 0.95).all()
+    torch.testing.assert_close(env.reward_functions["survival"](), torch.ones(N))
 
 
 def test_roll_and_pitch_terms_follow_the_trunk(env):
@@ -122,8 +122,8 @@ def test_roll_and_pitch_terms_follow_the_trunk(env):
     q[:, 2] += 0.3  # in the air, so nothing but the trunk angle matters
     set_state(env, q)
     torch.testing.assert_close(env.trunk_roll, roll, atol=2e-3, rtol=0)  # waist joints of the reference pose
-    torch.testing.assert_close(env._reward_roll(), torch.exp(-10 * env.trunk_roll**2))
-    torch.testing.assert_close(env._reward_torso_pitch(), torch.exp(-20 * env.trunk_pitch**2))
+    torch.testing.assert_close(env.reward_functions["roll"](), torch.exp(-10 * env.trunk_roll**2))
+    torch.testing.assert_close(env.reward_functions["torso_pitch"](), torch.exp(-20 * env.trunk_pitch**2))
 
 
 def test_waist_yaw_symmetry_and_foot_terms(env):
@@ -135,21 +135,21 @@ def test_waist_yaw_symmetry_and_foot_terms(env):
     q[:, i_yaw] = 0.3
     q[:, i_lknee] = q[:, i_rknee] + 0.2  # a 0.2 rad mirror error on the knees only
     set_state(env, q)
-    torch.testing.assert_close(env._reward_waist_yaw(), torch.full((N,), math.exp(-10 * 0.09)))
+    torch.testing.assert_close(env.reward_functions["waist_yaw"](), torch.full((N,), math.exp(-10 * 0.09)))
     base = standing_qpos(env)
     lp, rp = base[:, env.qpos_idx[env.mirror_left]], base[:, env.qpos_idx[env.mirror_right]]
     base_err = ((lp - env.mirror_sign * rp) ** 2).sum(dim=1)  # the reference stance's own asymmetry
-    assert (env._reward_symmetry() < torch.exp(-5 * base_err)).all()
+    assert (env.reward_functions["symmetry"]() < torch.exp(-5 * base_err)).all()
     # Lift the whole robot 5 cm: both soles are 5 cm up (plus their standing height), so the term drops.
     q = standing_qpos(env)
     set_state(env, q)
-    flat = env._reward_foot_contact()
+    flat = env.reward_functions["foot_contact"]()
     lifted = (env.foot_height + 0.05).clamp(min=0).sum(dim=1)
     q[:, 2] += 0.05
     set_state(env, q)
-    torch.testing.assert_close(env._reward_foot_contact(), torch.exp(-50 * lifted), atol=1e-4, rtol=1e-3)
-    assert (env._reward_foot_contact() < flat).all()
-    torch.testing.assert_close(env._reward_ankle_flat(), torch.exp(-10 * env.foot_tilt))
+    torch.testing.assert_close(env.reward_functions["foot_contact"](), torch.exp(-50 * lifted), atol=1e-4, rtol=1e-3)
+    assert (env.reward_functions["foot_contact"]() < flat).all()
+    torch.testing.assert_close(env.reward_functions["ankle_flat"](), torch.exp(-10 * env.foot_tilt))
 
 
 def test_spin_pitch_rate_and_damping_read_the_torso_gyro(env):
@@ -163,23 +163,23 @@ def test_spin_pitch_rate_and_damping_read_the_torso_gyro(env):
     set_state(env, q, qvel)
     gyro = env.gyro
     torch.testing.assert_close(gyro[:, 1], wy, atol=0.05, rtol=0)
-    torch.testing.assert_close(env._reward_pitch_rate(), gyro[:, 1] * gyro[:, 1].abs())
-    torch.testing.assert_close(env._reward_pitch_damp(), torch.exp(-5 * gyro[:, 1] ** 2))
-    torch.testing.assert_close(env._reward_spin(), torch.exp(-0.5 * (gyro[:, 0] ** 2 + gyro[:, 2] ** 2)))
+    torch.testing.assert_close(env.reward_functions["pitch_rate"](), gyro[:, 1] * gyro[:, 1].abs())
+    torch.testing.assert_close(env.reward_functions["pitch_damp"](), torch.exp(-5 * gyro[:, 1] ** 2))
+    torch.testing.assert_close(env.reward_functions["spin"](), torch.exp(-0.5 * (gyro[:, 0] ** 2 + gyro[:, 2] ** 2)))
 
 
 def test_progress_smoothness_and_com_velocity(env):
     env.reset()
     env.head_delta = torch.tensor([0.001, -0.01, 0.05, 0.0])
-    torch.testing.assert_close(env._reward_progress(), torch.tensor([0.3, -1.0, 5.0, 0.0]))
+    torch.testing.assert_close(env.reward_functions["progress"](), torch.tensor([0.3, -1.0, 5.0, 0.0]))
     env.actions = torch.zeros(N, 29)
     env.last_actions = torch.zeros(N, 29)
     env.last_last_actions = torch.zeros(N, 29)
     env.actions[0, 0] = 1.0  # |da| = 1, |d2a| = 1
     env.sim.qvel.zero_()
-    torch.testing.assert_close(env._reward_smoothness()[0], torch.tensor(-0.2))
+    torch.testing.assert_close(env.reward_functions["smoothness"]()[0], torch.tensor(-0.2))
     env.com_vel = torch.tensor([[0.3, 0.4, 1.0]] * N)
-    torch.testing.assert_close(env._reward_com_velocity(), torch.full((N,), math.exp(-5 * 0.25)))
+    torch.testing.assert_close(env.reward_functions["com_velocity"](), torch.full((N,), math.exp(-5 * 0.25)))
 
 
 def test_cop_terms_use_the_stage_reference(env):
@@ -187,13 +187,14 @@ def test_cop_terms_use_the_stage_reference(env):
     env.sim.forward()
     env.compute_derived()
     ref = 0.5 * (env.seat_point + env.feet_mid[:, :2])
-    torch.testing.assert_close(env._reward_cop_centring(), torch.exp(-15 * ((env.cop - ref) ** 2).sum(dim=1)))
+    cop_centring = env.reward_functions["cop_centring"]()
+    torch.testing.assert_close(cop_centring, torch.exp(-15 * ((env.cop - ref) ** 2).sum(dim=1)))
     set_state(env, standing_qpos(env))
     assert (env.foot_corner_contact.sum(dim=1) >= 3).all()
     torch.testing.assert_close(
-        env._reward_zmp(), torch.exp(-15 * ((env.cop - env.hull_centroid) ** 2).sum(dim=1))
+        env.reward_functions["zmp"](), torch.exp(-15 * ((env.cop - env.hull_centroid) ** 2).sum(dim=1))
     )
-    assert (env._reward_zmp() > 0.9).all(), "standing COP is near the support centroid"
+    assert (env.reward_functions["zmp"]() > 0.9).all(), "standing COP is near the support centroid"
 
 
 def test_stage_selection_by_rise_fraction_is_chair_independent(env):
@@ -227,10 +228,11 @@ def test_rise_frac_off_uses_absolute_heights():
 def test_ablation_switches():
     cfg = task_registry.get_cfgs("g1_sts")[0]
     cfg.apply_ablation("cop_off")
-    assert cfg.rewards.scales.cop_centring == 0 and cfg.rewards.scales.zmp == 0
+    assert cfg.rewards.terms.cop_centring.weight == 0 and cfg.rewards.terms.zmp.weight == 0
     cfg = task_registry.get_cfgs("g1_sts")[0]
     cfg.apply_ablation("omega_off")
-    assert cfg.rewards.scales.pitch_rate == 0
+    assert cfg.rewards.terms.pitch_rate.weight == 0
+    assert task_registry.get_cfgs("g1_sts")[0].rewards.terms.pitch_rate.weight == 0.5  # the registered one kept
     cfg = task_registry.get_cfgs("g1_sts")[0]
     cfg.apply_ablation("schedule_off")
     assert cfg.curriculum.schedule is False
@@ -340,9 +342,9 @@ def test_survival_is_paid_only_off_the_seat(env):
     env.sim.forward()
     env.compute_derived()
     k = env.reward_names.index("survival")
-    assert (env.reward_weights()[:, k] == 0).all()
+    assert (env.reward_gates()[:, k] == 0).all()
     set_state(env, standing_qpos(env))
-    assert (env.reward_weights()[:, k] == 1).all()
+    assert (env.reward_gates()[:, k] == 1).all()
 
 
 def test_unitree_gains_are_a_named_variant():

@@ -12,7 +12,7 @@ from sync_guard import forbid_host_sync
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import NonFiniteStateError, NonFiniteWatch
-from sts_gym.envs.g1.g1_sts import RunningReturnScaler
+from sts_gym.envs.base.rewards import RunningReturnScaler
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.cli import get_args

@@ -153,20 +153,21 @@ def test_the_shipped_chunk_resumes_with_its_curriculum(tmp_path):
 
 def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(tmp_path):
     from sts_gym.envs.g1.g1_sts import G1Sts
+    from sts_gym.envs.base.rewards import RewardTerm
     from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsCfgPPO
 
     class UprightCfg(G1StsCfg):
         class rewards(G1StsCfg.rewards):
-            class scales(G1StsCfg.rewards.scales):
-                upright = 3.0
+            class terms(G1StsCfg.rewards.terms):
+                upright = RewardTerm(3.0, stage="standing", params={"k": 1.0})
 
     class UprightPPO(G1StsCfgPPO):
         class runner(G1StsCfgPPO.runner):
             experiment_name = "upright"
 
     class Upright(G1Sts):
-        def _reward_upright(self):
-            return torch.exp(-self.trunk_tilt**2)
+        def _reward_upright(self, k):
+            return torch.exp(-k * self.trunk_tilt**2)
 
     task_registry.register("upright_test", Upright, UprightCfg(), UprightPPO(), overwrite=True)
     args = get_args(["--task=upright_test", "--num_envs", "2", "--device", "cpu", "--max_iterations", "1",
@@ -175,7 +176,8 @@ def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(t
     ckpt = Path(get_load_path(str(tmp_path / "upright")))
     assert ckpt.is_file()
     env, _ = task_registry.make_env("upright_test", args=args)
-    assert "upright" in env.reward_names and env.reward_scales["upright"] == 3.0
+    assert "upright" in env.reward_names and env.reward_weights["upright"] == 3.0
+    assert env.reward_stage["upright"] == "standing"
 
 
 def test_benchmark_stage_profile_times_every_stage_and_restores_the_env():

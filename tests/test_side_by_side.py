@@ -43,10 +43,11 @@ def test_a_bad_override_says_what_is_wrong(text, message):
 
 def test_train_py_reports_a_bad_override_in_one_line(tmp_path):
     r = subprocess.run([sys.executable, "sts_gym/scripts/train.py", "--device", "cpu", "--num_envs", "2",
-                        "--logdir", str(tmp_path), "--set", "rewards.scales.nope=1"],
+                        "--logdir", str(tmp_path), "--set", "rewards.terms.nope.weight=1"],
                        cwd=STS_GYM_ROOT_DIR, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines()[-1].startswith("error: --set 'rewards.scales.nope=1': rewards.scales has no")
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        "error: --set 'rewards.terms.nope.weight=1': rewards.terms has no field 'nope'")
     assert not (tmp_path / "g1_sts").exists()
 
 

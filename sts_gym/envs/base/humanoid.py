@@ -1,9 +1,9 @@
 """A generic PD-controlled humanoid on the batched simulator.
 
-PD targets (the paper's Eq. 2-3), proprioceptive observations (Eq. 1), terminations, reward terms discovered as
-`_reward_<name>` methods and weighted from `cfg.rewards.scales`, masked resets, and one `post_physics_step` where
-termination, rewards, curricula, resets and observations happen in that order. Nothing in `step()` syncs with
-the host or loops over envs.
+PD targets (the paper's Eq. 2-3), proprioceptive observations (Eq. 1), terminations, reward terms (one
+`RewardTerm` each in `cfg.rewards.terms`, bound to a `_reward_<name>` method and gated per env by its stage), the
+running return scaler, masked resets, and one `post_physics_step` where termination, rewards, curricula, resets
+and observations happen in that order. Nothing in `step()` syncs with the host or loops over envs.
 
 A world given a NaN/inf action, or whose joint state turns NaN/inf, is terminated and reset in that step with a
 reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so training goes on with the others;
@@ -17,8 +17,8 @@ import torch
 from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
+from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
 from sts_gym.utils.errors import UserError
-from sts_gym.utils.configs import class_to_dict
 from sts_gym.envs.base.sim import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
 
@@ -59,7 +59,13 @@ class NonFiniteWatch:
 
 
 class Humanoid(BaseTask):
+    # The stages a reward term may name (RewardTerm.stage). A task that declares more than "common" sets
+    # `self.stage_gates`, (N, len(reward_stages)) 0/1 in this order, in its compute_derived.
+    reward_stages: tuple[str, ...] = ("common",)
+
     def __init__(self, cfg, device: str, headless: bool = True):
+        # Checked before the model is compiled, so that a misnamed term, stage or parameter fails at once.
+        self.reward_bindings = bind_reward_terms(self, cfg.rewards, self.reward_stages)
         super().__init__(cfg, device, headless)
         self._init_indices()
         self._init_buffers()
@@ -322,29 +328,45 @@ class Humanoid(BaseTask):
 
     # ------------------------------------------------------------------------------------------ rewards
     def _prepare_reward_functions(self) -> None:
-        """Every non-zero scale in cfg.rewards.scales names a `_reward_<name>` method."""
-        scales = {k: float(v) for k, v in class_to_dict(self.cfg.rewards.scales).items() if v != 0}
-        missing = [k for k in scales if not hasattr(self, f"_reward_{k}")]
-        if missing:
-            raise AttributeError(f"cfg.rewards.scales names terms with no _reward_<name> method: {missing}")
-        if self.cfg.rewards.scale_by_dt:
-            scales = {k: v * self.dt for k, v in scales.items()}
-        self.reward_scales = scales
-        self.reward_names = list(scales)
-        self.reward_functions = {k: getattr(self, f"_reward_{k}") for k in scales}
-        self._scale_vec = torch.tensor([scales[k] for k in self.reward_names], device=self.device)
+        """The terms of cfg.rewards.terms with a non-zero weight, in name order, and the return scaler."""
+        rw, n, dev = self.cfg.rewards, self.num_envs, self.device
+        active = {k: b for k, b in self.reward_bindings.items() if b.spec.weight != 0}
+        weights = {k: float(b.spec.weight) for k, b in active.items()}
+        if rw.scale_by_dt:
+            weights = {k: v * self.dt for k, v in weights.items()}
+        self.reward_weights = weights  # per term, as applied (times dt with scale_by_dt)
+        self.reward_names = list(weights)
+        self.reward_functions = {k: b.function for k, b in active.items()}
+        self.reward_stage = {k: b.spec.stage for k, b in active.items()}
+        self._weight_vec = torch.tensor([weights[k] for k in self.reward_names], device=dev)
+        self._stage_idx = torch.tensor([self.reward_stages.index(self.reward_stage[k]) for k in self.reward_names],
+                                       dtype=torch.long, device=dev)
+        self.stage_gates = torch.ones(n, len(self.reward_stages), device=dev)
+        self.reward_scaler = (
+            RunningReturnScaler(n, dev, rw.normalize_gamma, rw.normalize_clip) if rw.normalize else None
+        )
         # (N, K) per-term episode sums, one column per term, summed in one op per step.
-        self.episode_sums = torch.zeros(self.num_envs, len(scales), device=self.device)
-        self._finished = torch.zeros(len(scales), device=self.device)
-        self._finished_count = torch.zeros((), device=self.device)
+        self.episode_sums = torch.zeros(n, len(weights), device=dev)
+        self._finished = torch.zeros(len(weights), device=dev)
+        self._finished_count = torch.zeros((), device=dev)
 
-    def reward_weights(self) -> torch.Tensor | None:
-        """Hook: (N, K) per-env 0/1 gates of the terms in `reward_names` order (e.g. rise stages); None = all on."""
-        return None
+    @property
+    def stage_mask(self) -> dict[str, torch.Tensor]:
+        """Per-env 0/1 weight of each of `reward_stages`, by name."""
+        return dict(zip(self.reward_stages, self.stage_gates.unbind(dim=1)))
+
+    def reward_gates(self) -> torch.Tensor | None:
+        """(N, K) per-env 0/1 gates of the terms in `reward_names` order, from their stages; None: one stage."""
+        if len(self.reward_stages) == 1:
+            return None
+        if self.stage_gates.shape != (self.num_envs, len(self.reward_stages)):
+            raise RuntimeError(f"{type(self).__name__}.stage_gates is {tuple(self.stage_gates.shape)}; it must be "
+                               f"(num_envs, {len(self.reward_stages)}), one column per stage of {self.reward_stages}")
+        return self.stage_gates[:, self._stage_idx]
 
     def compute_reward(self) -> None:
-        terms = torch.stack([fn() for fn in self.reward_functions.values()], dim=1) * self._scale_vec
-        gates = self.reward_weights()
+        terms = torch.stack([fn() for fn in self.reward_functions.values()], dim=1) * self._weight_vec
+        gates = self.reward_gates()
         if gates is not None:
             terms = terms * gates
         # A non-finite world earns 0: its NaN would reach the episode sums of every world (through the logged
@@ -358,8 +380,10 @@ class Humanoid(BaseTask):
         self.rew_buf = self.transform_reward(self.rew_buf)
 
     def transform_reward(self, rew: torch.Tensor) -> torch.Tensor:
-        """Hook: reward normalisation."""
-        return rew
+        """The return scaler (cfg.rewards.normalize), if on."""
+        if self.reward_scaler is None:
+            return rew
+        return self.reward_scaler(rew, self.reset_buf)
 
     def log_finished_episodes(self, mask: torch.Tensor) -> None:
         """Per-term episode sums of finished episodes, averaged over a window of steps, on the device.
@@ -389,6 +413,15 @@ class Humanoid(BaseTask):
     def step_log(self) -> dict[str, torch.Tensor]:
         """Hook: device scalars published once per `cfg.env.log_interval` steps (a snapshot of that step)."""
         return {}
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """What a resumed run needs to continue where this one stopped (here: the reward scaler)."""
+        return {} if self.reward_scaler is None else {"reward_scaler": self.reward_scaler.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.reward_scaler is not None and "reward_scaler" in state:
+            self.reward_scaler.load_state_dict(state["reward_scaler"])
 
     # ------------------------------------------------------------------------------------------ generic terms
     def _reward_survival(self) -> torch.Tensor:

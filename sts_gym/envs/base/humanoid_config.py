@@ -48,11 +48,18 @@ class HumanoidCfg(BaseConfig):
         abs_pitch_above = 1.0  # rad, trunk
 
     class rewards:
-        class scales:
-            pass
+        class terms:
+            """One `RewardTerm(weight, stage=..., params={...})` per term (sts_gym/envs/base/rewards.py), named after
+            the env's `_reward_<name>` method, which gets `params` as keyword arguments; `stage` is one of the
+            env's `reward_stages` ("common": every step)."""
 
         scale_by_dt = False  # the paper's weights are per control step
         clip_total_below_zero = False
+        # Running return-based reward scaling (RunningReturnScaler): the reward over the running std of the
+        # discounted return, clipped; its statistics are part of the env state in every checkpoint.
+        normalize = False
+        normalize_gamma = 0.99
+        normalize_clip = 10.0
 
     class normalization:
         clip_observations = 100.0

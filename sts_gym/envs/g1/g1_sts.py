@@ -15,49 +15,14 @@ from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum
 from sts_gym.sts.poses.library import PoseLibrary
 from sts_gym.utils import math as qmath
-from sts_gym.utils.configs import class_to_dict
 
-STAGES = ("common", "rising", "rise_low", "standing", "risen")
 FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
 
 
-class RunningReturnScaler:
-    """Divides rewards by the running std of the discounted return (as in VecNormalize), on the device.
-
-    A non-finite return is left out of the statistics and restarted at 0, so one diverged env does not turn the
-    scale, and with it every env's reward, into NaN.
-    """
-
-    def __init__(self, num_envs: int, device: str, gamma: float, clip: float):
-        self.gamma, self.clip = gamma, clip
-        self.ret = torch.zeros(num_envs, device=device)
-        self.mean = torch.zeros((), dtype=torch.float64, device=device)
-        self.var = torch.ones((), dtype=torch.float64, device=device)
-        self.count = torch.full((), 1e-4, dtype=torch.float64, device=device)
-
-    def __call__(self, rew: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        self.ret = self.ret * self.gamma + rew
-        finite = torch.isfinite(self.ret)
-        b_n = finite.sum().double()
-        x = torch.where(finite, self.ret, 0.0).double()
-        b_mean = x.sum() / b_n.clamp(min=1)
-        b_var = torch.where(finite, (x - b_mean) ** 2, 0.0).sum() / b_n.clamp(min=1)
-        delta, tot = b_mean - self.mean, self.count + b_n
-        m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
-        self.mean, self.var, self.count = self.mean + delta * b_n / tot, m2 / tot, tot
-        self.ret = self.ret.masked_fill(done | ~finite, 0.0)
-        return (rew / torch.sqrt(self.var.float() + 1e-8)).clamp(-self.clip, self.clip)
-
-    def state_dict(self) -> dict:
-        return {"mean": float(self.mean), "var": float(self.var), "count": float(self.count)}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.mean.fill_(d["mean"])
-        self.var.fill_(d["var"])
-        self.count.fill_(d["count"])
-
-
 class G1Sts(Humanoid):
+    # common: always; rising: rho < 0.8; rise_low: rho < 0.1; standing: rho >= 0.8; risen: rho >= 0.1
+    reward_stages = ("common", "rising", "rise_low", "standing", "risen")
+
     def __init__(self, cfg, device: str, headless: bool = True):
         super().__init__(cfg, device, headless)
         self._init_task()
@@ -91,18 +56,6 @@ class G1Sts(Humanoid):
         # rise_frac_off ablation: the stage boundaries as absolute head heights, fitted to the base chair.
         self.abs_low = self.h0_lane0 + r.low_below * (r.h_stand - self.h0_lane0)
         self.abs_standing = self.h0_lane0 + r.standing_from * (r.h_stand - self.h0_lane0)
-
-        rw = self.cfg.rewards
-        self.reward_scaler = (
-            RunningReturnScaler(n, dev, rw.normalize_gamma, rw.normalize_clip) if rw.normalize else None
-        )
-        stages = class_to_dict(rw.stages)
-        bad = {k: v for k, v in stages.items() if v not in STAGES}
-        if bad:
-            raise ValueError(f"cfg.rewards.stages: unknown stages {bad}; use one of {STAGES}")
-        self.reward_stage = {name: stages.get(name, "common") for name in self.reward_names}
-        self._reward_stage_idx = torch.tensor([STAGES.index(self.reward_stage[k]) for k in self.reward_names],
-                                              device=dev)
 
         self.lane = torch.zeros(n, dtype=torch.long, device=dev)
         self.pose_idx = torch.zeros(n, dtype=torch.long, device=dev)
@@ -244,7 +197,7 @@ class G1Sts(Humanoid):
             self.rho = (self.head_height - self.h0_lane0) / max(r.h_stand - self.h0_lane0, r.eps)
             low, standing = self.head_height < self.abs_low, self.head_height >= self.abs_standing
         ones = torch.ones_like(low)
-        self.stage_gates = torch.stack((ones, ~standing, low, standing, ~low), dim=1).float()  # STAGES order
+        self.stage_gates = torch.stack((ones, ~standing, low, standing, ~low), dim=1).float()  # reward_stages
         self.rise_low = low
         if contacts:
             self.compute_contact_state()
@@ -269,11 +222,6 @@ class G1Sts(Humanoid):
         foot_quat = self.sim.xquat[:, self.foot_bodies]
         self.foot_tilt = qmath.tilt_angle(foot_quat).sum(dim=1)
 
-    @property
-    def stage_mask(self) -> dict[str, torch.Tensor]:
-        """Per-env 0/1 weight of each stage ("common", "rising", "rise_low", "standing", "risen")."""
-        return dict(zip(STAGES, self.stage_gates.unbind(dim=1)))
-
     def task_terminations(self) -> torch.Tensor | None:
         """Still seated `termination.seated_timeout_s` into the episode: a failed attempt."""
         if self.seated_timeout_steps is None:
@@ -281,14 +229,6 @@ class G1Sts(Humanoid):
         self.seated_timeout_buf = self.rise_low & (self.episode_length_buf >= self.seated_timeout_steps)
         self._seated_timeouts_since_log += self.seated_timeout_buf.sum()
         return self.seated_timeout_buf
-
-    def reward_weights(self) -> torch.Tensor:
-        return self.stage_gates[:, self._reward_stage_idx]
-
-    def transform_reward(self, rew: torch.Tensor) -> torch.Tensor:
-        if self.reward_scaler is None:
-            return rew
-        return self.reward_scaler(rew, self.reset_buf)
 
     def update_curriculum(self) -> None:
         cur = self.curriculum
@@ -326,85 +266,79 @@ class G1Sts(Humanoid):
     # ------------------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """What a resumed run needs to continue where this one stopped (curriculum, reward scaler)."""
-        out = {"curriculum": self.curriculum.state_dict()}
-        if self.reward_scaler is not None:
-            out["reward_scaler"] = self.reward_scaler.state_dict()
-        return out
+        return {"curriculum": self.curriculum.state_dict(), **super().state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
         self.curriculum.load_state_dict(state["curriculum"])
-        if self.reward_scaler is not None and "reward_scaler" in state:
-            self.reward_scaler.load_state_dict(state["reward_scaler"])
         self.beta_max.copy_(self.curriculum.beta_max)
 
     # ------------------------------------------------------------------------------------------ rewards: common
-    def _reward_roll(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.roll * self.trunk_roll**2)
+    # Table 2's terms; weights, stages and the constants (k: the sharpness of exp(-k x)) are cfg.rewards.terms.
+    def _reward_roll(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * self.trunk_roll**2)
 
-    def _reward_waist_yaw(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.waist_yaw * self.dof_pos[:, self.waist_yaw_idx] ** 2)
+    def _reward_waist_yaw(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * self.dof_pos[:, self.waist_yaw_idx] ** 2)
 
-    def _reward_foot_contact(self) -> torch.Tensor:
+    def _reward_foot_contact(self, k: float) -> torch.Tensor:
         d = self.foot_height.clamp(min=0.0).sum(dim=1)
-        return torch.exp(-self.cfg.rewards.coefficients.foot_contact * d)
+        return torch.exp(-k * d)
 
-    def _reward_spin(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.spin * (self.gyro[:, 0] ** 2 + self.gyro[:, 2] ** 2))
+    def _reward_spin(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * (self.gyro[:, 0] ** 2 + self.gyro[:, 2] ** 2))
 
-    def _reward_symmetry(self) -> torch.Tensor:
+    def _reward_symmetry(self, k: float) -> torch.Tensor:
         q = self.dof_pos
         err = q[:, self.mirror_left] - self.mirror_sign * q[:, self.mirror_right]
-        return torch.exp(-self.cfg.rewards.coefficients.symmetry * (err**2).sum(dim=1))
+        return torch.exp(-k * (err**2).sum(dim=1))
 
-    def _reward_ankle_flat(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.ankle_flat * self.foot_tilt)
+    def _reward_ankle_flat(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * self.foot_tilt)
 
-    def _reward_smoothness(self) -> torch.Tensor:
-        c = self.cfg.rewards.coefficients
+    def _reward_smoothness(self, action_rate: float, action_acc: float, joint_speed: float,
+                           power: float) -> torch.Tensor:
         rate = torch.linalg.vector_norm(self.actions - self.last_actions, dim=1)
         acc = torch.linalg.vector_norm(self.actions - 2 * self.last_actions + self.last_last_actions, dim=1)
         speed = torch.linalg.vector_norm(self.dof_vel, dim=1)
-        power = torch.linalg.vector_norm(self.applied_torques * self.dof_vel, dim=1)
-        return -c.action_rate * rate - c.action_acc * acc - c.joint_speed * speed - c.power * power
+        mech_power = torch.linalg.vector_norm(self.applied_torques * self.dof_vel, dim=1)
+        return -action_rate * rate - action_acc * acc - joint_speed * speed - power * mech_power
 
     def _reward_anti_brace(self) -> torch.Tensor:
         return self.sim.count_contacts(self.brace_pairs)
 
     # ------------------------------------------------------------------------------------------ rewards: rising
-    def _reward_progress(self) -> torch.Tensor:
-        c = self.cfg.rewards.coefficients
-        return torch.clamp(c.progress_gain * self.head_delta, *c.progress_clip)
+    def _reward_progress(self, gain: float, clip: tuple[float, float]) -> torch.Tensor:
+        return torch.clamp(gain * self.head_delta, *clip)
 
-    def _reward_head_height_rise(self) -> torch.Tensor:
-        h_s = self.cfg.rise.h_stand
-        return torch.exp(-self.cfg.rewards.coefficients.head_height_rise * (self.head_height - h_s) ** 2)
+    def _reward_head_height_rise(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * (self.head_height - self.cfg.rise.h_stand) ** 2)
 
-    def _reward_cop_centring(self) -> torch.Tensor:
+    def _reward_cop_centring(self, k: float) -> torch.Tensor:
         ref = torch.where(
             self.rise_low.unsqueeze(1), 0.5 * (self.seat_point + self.feet_mid[:, :2]), self.hull_centroid
         )
-        return torch.exp(-self.cfg.rewards.coefficients.cop_centring * ((self.cop - ref) ** 2).sum(dim=1))
+        return torch.exp(-k * ((self.cop - ref) ** 2).sum(dim=1))
 
     def _reward_pitch_rate(self) -> torch.Tensor:
         wy = self.gyro[:, 1]
         return wy * wy.abs()
 
     # ------------------------------------------------------------------------------------------ rewards: standing
-    def _reward_head_height_stand(self) -> torch.Tensor:
-        h_s = self.cfg.rise.h_stand
-        return torch.exp(-self.cfg.rewards.coefficients.head_height_stand * (self.head_height - h_s) ** 2)
+    def _reward_head_height_stand(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * (self.head_height - self.cfg.rise.h_stand) ** 2)
 
-    def _reward_torso_pitch(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.torso_pitch * self.trunk_pitch**2)
+    def _reward_torso_pitch(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * self.trunk_pitch**2)
 
-    def _reward_zmp(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.zmp * ((self.cop - self.hull_centroid) ** 2).sum(dim=1))
+    def _reward_zmp(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * ((self.cop - self.hull_centroid) ** 2).sum(dim=1))
 
-    def _reward_pose(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.pose * ((self.dof_pos - self.q_ref) ** 2).sum(dim=1))
+    def _reward_pose(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * ((self.dof_pos - self.q_ref) ** 2).sum(dim=1))
 
-    def _reward_pitch_damp(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.pitch_damp * self.gyro[:, 1] ** 2)
+    def _reward_pitch_damp(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * self.gyro[:, 1] ** 2)
 
-    def _reward_com_velocity(self) -> torch.Tensor:
-        return torch.exp(-self.cfg.rewards.coefficients.com_velocity * (self.com_vel[:, :2] ** 2).sum(dim=1))
+    def _reward_com_velocity(self, k: float) -> torch.Tensor:
+        return torch.exp(-k * (self.com_vel[:, :2] ** 2).sum(dim=1))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
+from sts_gym.envs.base.rewards import RewardTerm
 from sts_gym.sts.constants import H_STAND
 
 G1_JOINTS = [
@@ -140,81 +141,36 @@ class G1StsCfg(HumanoidCfg):
 
     class rewards(HumanoidCfg.rewards):
         normalize = True  # running return-based reward scaling (the paper trains with reward normalisation)
-        normalize_gamma = 0.99
-        normalize_clip = 10.0
         symmetry_joints = "legs"  # arm joints start randomised; mirroring them would fight the pose library
 
-        class stages:
-            """Which stage gates each term: common, rising (rho < 0.8), rise_low (rho < 0.1), standing (rho >= 0.8),
-            risen (rho >= 0.1)."""
+        class terms(HumanoidCfg.rewards.terms):
+            """Table 2: each term's weight, the stage that gates it (G1Sts.reward_stages: common, rising rho < 0.8,
+            rise_low rho < 0.1, standing rho >= 0.8, risen rho >= 0.1) and the constants inside its expression
+            (k: exp(-k x))."""
 
-            roll = "common"
-            waist_yaw = "common"
-            foot_contact = "common"
-            spin = "common"
-            symmetry = "common"
-            ankle_flat = "common"
-            survival = "risen"  # the paper's is common; seated, it paid the policy to stay down
-            smoothness = "common"
-            anti_brace = "common"
-            progress = "rising"
-            head_height_rise = "rising"
-            cop_centring = "rising"
-            pitch_rate = "rise_low"
-            head_height_stand = "standing"
-            torso_pitch = "standing"
-            zmp = "standing"
-            pose = "standing"
-            pitch_damp = "standing"
-            com_velocity = "standing"
-
-        class scales:  # Table 2
             # common
-            roll = 1.0
-            waist_yaw = 1.0
-            foot_contact = 1.0
-            spin = 1.0
-            symmetry = 1.0
-            ankle_flat = 1.0
-            survival = 1.0
-            smoothness = 1.0
-            anti_brace = -1.0
-            # rising (rho < 0.8)
-            progress = 2.0
-            head_height_rise = 6.0
-            cop_centring = 2.0
-            pitch_rate = 0.5
+            roll = RewardTerm(1.0, params={"k": 10.0})
+            waist_yaw = RewardTerm(1.0, params={"k": 10.0})
+            foot_contact = RewardTerm(1.0, params={"k": 50.0})
+            spin = RewardTerm(1.0, params={"k": 0.5})
+            symmetry = RewardTerm(1.0, params={"k": 5.0})
+            ankle_flat = RewardTerm(1.0, params={"k": 10.0})
+            survival = RewardTerm(1.0, stage="risen")  # the paper's is common; seated, it paid the policy to stay down
+            smoothness = RewardTerm(1.0, params={"action_rate": 0.1, "action_acc": 0.1, "joint_speed": 1.0e-3,
+                                                 "power": 2.5e-4})
+            anti_brace = RewardTerm(-1.0)
+            # rising (rho < 0.8; pitch_rate: rho < 0.1)
+            progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
+            head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
+            cop_centring = RewardTerm(2.0, stage="rising", params={"k": 15.0})
+            pitch_rate = RewardTerm(0.5, stage="rise_low")
             # standing (rho >= 0.8)
-            head_height_stand = 6.0
-            torso_pitch = 4.0
-            zmp = 4.0
-            pose = 2.0
-            pitch_damp = 1.0
-            com_velocity = 1.0
-
-        class coefficients:
-            """The constants inside Table 2's expressions."""
-
-            roll = 10.0
-            waist_yaw = 10.0
-            foot_contact = 50.0
-            spin = 0.5
-            symmetry = 5.0
-            ankle_flat = 10.0
-            action_rate = 0.1
-            action_acc = 0.1
-            joint_speed = 1.0e-3
-            power = 2.5e-4
-            progress_gain = 300.0
-            progress_clip = (-1.0, 5.0)
-            head_height_rise = 20.0
-            cop_centring = 15.0
-            head_height_stand = 30.0
-            torso_pitch = 20.0
-            zmp = 15.0
-            pose = 10.0
-            pitch_damp = 5.0
-            com_velocity = 5.0
+            head_height_stand = RewardTerm(6.0, stage="standing", params={"k": 30.0})
+            torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
+            zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
+            pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
+            pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
+            com_velocity = RewardTerm(1.0, stage="standing", params={"k": 5.0})
 
     class sim(HumanoidCfg.sim):
         nconmax = 48
@@ -232,12 +188,12 @@ class G1StsCfg(HumanoidCfg):
         if name == "rise_frac_off":
             self.rise.use_rise_fraction = False
         elif name == "cop_off":
-            self.rewards.scales.cop_centring = 0.0
-            self.rewards.scales.zmp = 0.0
+            self.rewards.terms.cop_centring.weight = 0.0
+            self.rewards.terms.zmp.weight = 0.0
         elif name == "schedule_off":
             self.curriculum.schedule = False
         elif name == "omega_off":
-            self.rewards.scales.pitch_rate = 0.0
+            self.rewards.terms.pitch_rate.weight = 0.0
         else:
             raise ValueError(f"unknown ablation {name!r} for g1_sts; choose one of {', '.join(self.ablations)}")
         self.ablation = name

@@ -1,0 +1,158 @@
+"""Reward terms as one spec each (sts_gym/envs/base/rewards.py): binding and its errors, config copies, `--set`,
+and g1_sts's terms against the config the shipped checkpoint was trained with."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+import sts_gym.envs  # noqa: F401
+from sts_gym.envs.base.humanoid import Humanoid
+from sts_gym.envs.base.humanoid_config import HumanoidCfg
+from sts_gym.envs.base.rewards import RewardTerm, RewardTermError, bind_reward_terms
+from sts_gym.envs.g1.g1_sts import G1Sts
+from sts_gym.envs.g1.g1_sts_config import G1StsCfg
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.errors import UserError
+from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
+from sts_gym.utils.task_registry import task_registry
+
+STAGES = ("common", "standing")
+
+
+class FakeEnv:
+    def _reward_upright(self, k):
+        return torch.tensor([k])
+
+    def _reward_alive(self):
+        return torch.tensor([1.0])
+
+    def _reward_loose(self, **kwargs):
+        return torch.tensor([float(len(kwargs))])
+
+
+def rewards(**terms) -> SimpleNamespace:
+    return SimpleNamespace(terms=SimpleNamespace(**terms))
+
+
+def test_terms_bind_to_their_functions_with_their_params():
+    bound = bind_reward_terms(FakeEnv(), rewards(upright=RewardTerm(2.0, stage="standing", params={"k": 3.0}),
+                                                 alive=RewardTerm(0.0), loose=RewardTerm(1.0, params={"a": 1})),
+                              STAGES)
+    assert list(bound) == ["alive", "loose", "upright"]  # name order, zero weights included (checked too)
+    assert float(bound["upright"].function()) == 3.0 and bound["upright"].spec.stage == "standing"
+    assert float(bound["loose"].function()) == 1.0  # **kwargs takes any parameter
+
+
+@pytest.mark.parametrize("terms, message", [
+    ({"uprite": RewardTerm(1.0)}, r"cfg\.rewards\.terms\.uprite: FakeEnv has no method _reward_uprite; its reward "
+                                  r"terms: alive, loose, upright"),
+    ({"alive": RewardTerm(0.0, stage="standng")}, r"cfg\.rewards\.terms\.alive\.stage 'standng' is not a stage of "
+                                                  r"FakeEnv; its stages: common, standing"),
+    ({"upright": RewardTerm(1.0, params={"kk": 1.0})}, r"terms\.upright\.params: unknown 'kk' and missing 'k' for "
+                                                       r"FakeEnv\._reward_upright\(k\)"),
+    ({"upright": RewardTerm(1.0)}, r"missing 'k'"),
+    ({"alive": RewardTerm(1.0, params={"k": 1.0})}, r"unknown 'k' for FakeEnv\._reward_alive\(\)"),
+    ({"alive": 1.0}, r"cfg\.rewards\.terms\.alive must be a RewardTerm"),
+    ({"alive": RewardTerm("abc")}, r"alive\.weight must be a finite number, got 'abc'"),
+    ({"alive": RewardTerm(float("nan"))}, r"alive\.weight must be a finite number"),
+    ({"upright": RewardTerm(1.0, params=3)}, r"upright\.params must be a dict"),
+])
+def test_a_bad_term_is_an_error_that_names_it_and_what_is_known(terms, message):
+    with pytest.raises(RewardTermError, match=message):
+        bind_reward_terms(FakeEnv(), rewards(**terms), STAGES)
+
+
+@pytest.mark.parametrize("section", ["scales", "stages", "coefficients"])
+def test_the_old_reward_sections_are_an_error_not_ignored(section):
+    cfg = rewards(alive=RewardTerm(1.0))
+    setattr(cfg, section, SimpleNamespace(alive=1.0))
+    with pytest.raises(RewardTermError, match=rf"cfg\.rewards\.{section}: reward terms are now one RewardTerm"):
+        bind_reward_terms(FakeEnv(), cfg, STAGES)
+
+
+def test_a_stage_typo_fails_before_the_model_is_compiled(monkeypatch):
+    assert issubclass(RewardTermError, UserError)  # the scripts print it as one line "error: ..." (exit code 2)
+    def no_model(self):
+        raise AssertionError("the model was loaded before the reward terms were checked")
+
+    monkeypatch.setattr(G1Sts, "load_model", no_model)
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    cfg.rewards.terms.pose.stage = "stnading"
+    with pytest.raises(RewardTermError, match=r"terms\.pose\.stage 'stnading' is not a stage of G1Sts; its stages: "
+                                              r"common, rising, rise_low, standing, risen"):
+        task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]), env_cfg=cfg)
+
+
+def test_reward_gates_check_the_tasks_stage_columns():
+    env = SimpleNamespace(reward_stages=("common", "up"), num_envs=2, stage_gates=torch.ones(2, 3),
+                          _stage_idx=torch.tensor([0, 1]))
+    with pytest.raises(RuntimeError, match=r"stage_gates is \(2, 3\); it must be \(num_envs, 2\)"):
+        Humanoid.reward_gates(env)
+    env.stage_gates = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    torch.testing.assert_close(Humanoid.reward_gates(env), env.stage_gates)
+    assert Humanoid.reward_gates(SimpleNamespace(reward_stages=("common",))) is None
+
+
+def test_config_instances_own_their_terms():
+    a, b = G1StsCfg(), G1StsCfg()
+    a.rewards.terms.pose.weight = 0.0
+    a.rewards.terms.pose.params["k"] = 1.0
+    assert b.rewards.terms.pose == RewardTerm(2.0, stage="standing", params={"k": 10.0})
+    assert G1StsCfg.rewards.terms.pose.weight == 2.0 and G1StsCfg().rewards.terms.pose.params == {"k": 10.0}
+    assert HumanoidCfg().rewards.terms.__dict__ == {}
+
+
+def test_set_reaches_a_terms_weight_stage_and_params():
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    update_cfg_from_args(cfg, None, get_args(["--set", "rewards.terms.pose.weight=0", "--set",
+                                              "rewards.terms.zmp.params.k=7.5", "--set",
+                                              "rewards.terms.survival.stage=common"]))
+    t = cfg.rewards.terms
+    assert t.pose.weight == 0 and t.zmp.params == {"k": 7.5} and t.survival.stage == "common"
+    assert cfg.to_dict()["rewards"]["terms"]["zmp"] == {"weight": 4.0, "stage": "standing", "params": {"k": 7.5}}
+
+
+@pytest.mark.parametrize("text, message", [
+    ("rewards.terms.zmp.params.kk=1", r"rewards\.terms\.zmp\.params has no field 'kk'; known fields: k$"),
+    ("rewards.terms.zpm.weight=0", r"rewards\.terms has no field 'zpm'; known fields: .*zmp"),
+    ("rewards.scales.zmp=0", r"rewards has no field 'scales'; known fields: .*terms"),
+    ("rewards.terms.zmp=0", r"rewards\.terms\.zmp is a config section"),
+])
+def test_set_with_a_bad_term_key_lists_the_known_ones(text, message):
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    with pytest.raises(ConfigOverrideError, match=message):
+        update_cfg_from_args(cfg, None, get_args(["--set", text]))
+
+
+def test_g1_sts_weight_zero_drops_a_term_and_params_reach_its_function():
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    cfg.apply_ablation("cop_off")
+    cfg.rewards.terms.pose.params["k"] = 0.0
+    env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]), env_cfg=cfg)
+    assert "zmp" not in env.reward_names and "cop_centring" not in env.reward_names and len(env.reward_names) == 17
+    torch.testing.assert_close(env.reward_functions["pose"](), torch.ones(2))  # exp(-0 * x)
+    assert env.reward_stage["pitch_rate"] == "rise_low" and env.reward_weights["head_height_rise"] == 6.0
+
+
+def shipped_reward_cfg() -> dict:
+    """The old-shape rewards section of the config the shipped checkpoint was trained with, as terms."""
+    old = json.loads((Path(STS_GYM_ROOT_DIR) / "resources/policies/g1_sts/env_cfg.json").read_text())["rewards"]
+    c = old["coefficients"]
+    special = {
+        "smoothness": {k: c[k] for k in ("action_rate", "action_acc", "joint_speed", "power")},
+        "progress": {"gain": c["progress_gain"], "clip": c["progress_clip"]},
+    }
+    return {name: {"weight": w, "stage": old["stages"][name],
+                   "params": special.get(name, {"k": c[name]} if name in c else {})}
+            for name, w in old["scales"].items()}
+
+
+def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients():
+    assert G1StsCfg().to_dict()["rewards"]["terms"] == shipped_reward_cfg()
+
