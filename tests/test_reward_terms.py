@@ -1,9 +1,10 @@
 """Reward terms as one spec each (sts_gym/envs/base/rewards.py): binding and its errors, config copies, `--set`,
-and g1_sts's terms against the config the shipped checkpoint was trained with."""
+g1_sts's terms against the config the shipped checkpoint was trained with, and the README's reward table."""
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -156,3 +157,13 @@ def shipped_reward_cfg() -> dict:
 def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients():
     assert G1StsCfg().to_dict()["rewards"]["terms"] == shipped_reward_cfg()
 
+
+def test_the_readme_reward_table_is_the_config():
+    readme = (Path(STS_GYM_ROOT_DIR) / "README.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+\|[^|]+\|[^|]+)\|", readme, flags=re.M))
+    for name, term in G1StsCfg().to_dict()["rewards"]["terms"].items():
+        params = ", ".join(f"{k} {tuple(v) if isinstance(v, list) else v}" for k, v in term["params"].items())
+        assert name in rows, f"README's reward table has no row for {name}"
+        cells = [c.strip() for c in rows[name].split("|")]
+        assert (float(cells[0]), cells[1], cells[2]) == (term["weight"], term["stage"], params or "-"), name
+    assert len(rows) == len(shipped_reward_cfg())
