@@ -1,0 +1,95 @@
+"""G1 standing balance under random pelvis pushes (g1_stand): the worked example of a task on `Humanoid`.
+
+Every asset and control field is set here, none is left to `HumanoidCfg`'s defaults; the G1's constants (joint
+order, the paper's gains, action scales, armature, friction, sensor names) are g1_sts's, imported.
+"""
+
+from __future__ import annotations
+
+from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
+from sts_gym.envs.base.rewards import RewardTerm
+from sts_gym.envs.g1.g1_sts_config import G1_JOINTS, PAPER_KP, PAPER_KV, G1StsCfg
+
+
+class G1StandCfg(HumanoidCfg):
+    class env(HumanoidCfg.env):
+        num_envs = 4096
+        num_actions = 29
+        # An episode survived is one push level up: 10 s holds three to five pushes at the default intervals.
+        episode_length_s = 10.0
+        log_interval = 24  # steps between published statistics (one rsl-rl rollout)
+
+    class asset(HumanoidCfg.asset):
+        # The sit-to-stand scene, whose robot the pose library is fingerprinted against; G1Stand switches the
+        # seat's collisions off and sinks it below the floor on the host model, so the robot stands on a bare floor.
+        scene_xml = "{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml"
+        seat_geom = "seat"
+        pose_library = G1StsCfg.asset.pose_library
+        joint_names = G1_JOINTS
+        root_body = "pelvis"  # the pushes act on it
+        torso_body = "torso_link"
+        head_site = "head"
+        gyro_sensor = "imu_gyro"
+        acc_sensor = "imu_acc"
+        foot_bodies = ["left_ankle_roll_link", "right_ankle_roll_link"]
+        foot_sites = G1StsCfg.asset.foot_sites
+        foot_touch_sensors = G1StsCfg.asset.foot_touch_sensors  # 4 sole corners per foot: the support polygon
+
+    class init:
+        joint_noise = 0.03  # rad, uniform on every joint of the sampled standing reference (kept inside the ranges)
+
+    class control(HumanoidCfg.control):
+        action_scale = G1StsCfg.control.action_scale
+        kp = PAPER_KP
+        kd = PAPER_KV
+        joint_armature = G1StsCfg.control.joint_armature
+        joint_frictionloss: float | None = G1StsCfg.control.joint_frictionloss
+        clip_actions = 1.0
+        target_limit_margin = G1StsCfg.control.target_limit_margin
+        # Fixed action bound: g1_sts's final curriculum level (the paper's released checkpoint), so what g1_stand
+        # learns and survives is under the authority a finished sit-to-stand policy stands with.
+        beta_max = 0.6
+
+    class termination(HumanoidCfg.termination):
+        com_z_below = 0.5  # m; standing, the COM is about 0.69 m up
+        abs_roll_above = 0.8  # rad, trunk
+        abs_pitch_above = 0.8
+        tilt_above = 0.8  # rad, the torso's tilt from upright (roll and pitch together)
+
+    class push:
+        """A horizontal force on the pelvis in a random direction, for `duration_s`, every `interval_s` (uniform);
+        its magnitude is the env's curriculum level times `force_step` (level 0: no push)."""
+
+        enabled = True
+        duration_s = 0.2
+        interval_s = (2.0, 4.0)  # from one push's start to the next; the first comes this long after a reset
+        force_step = 20.0  # N per level
+        num_levels = 16  # levels 0..15: up to 300 N (60 N s over 0.2 s, about 1.8 m/s on the G1's 33 kg)
+
+    class rewards(HumanoidCfg.rewards):
+        normalize = True
+
+        class terms(HumanoidCfg.rewards.terms):
+            """G1Stand.reward_stages is ("common",): every term acts every step (k: exp(-k x))."""
+
+            head_height = RewardTerm(2.0, params={"k": 30.0})  # to the reference's standing head height
+            torso_level = RewardTerm(2.0, params={"k": 20.0})  # exp(-k tilt^2)
+            com_support = RewardTerm(2.0, params={"k": 30.0})  # COM over the support polygon's centroid
+            pose = RewardTerm(1.0, params={"k": 2.0})  # joints to the standing reference
+            survival = RewardTerm(1.0)
+            action_rate = RewardTerm(-0.1)  # sum (a_t - a_{t-1})^2
+            torque = RewardTerm(-0.1)  # sum (tau / tau_max)^2
+            power = RewardTerm(-2.5e-4)  # sum |tau qdot|, W
+
+    class sim(HumanoidCfg.sim):
+        nconmax = 48
+        njmax = 192
+
+
+class G1StandCfgPPO(HumanoidCfgPPO):
+    class algorithm(HumanoidCfgPPO.algorithm):
+        entropy_coef = 0.0  # as g1_sts: clipped actions drift into noise with an entropy bonus
+
+    class runner(HumanoidCfgPPO.runner):
+        experiment_name = "g1_stand"
+        max_iterations = 1000
