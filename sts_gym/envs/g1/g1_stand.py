@@ -194,11 +194,14 @@ class G1Stand(Humanoid):
 
     # ------------------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        return {"push_curriculum": self.push_curriculum.state_dict(), **super().state_dict()}
+        """The base's (the reward scaler) and every env's push level, so that a resumed run keeps its pushes."""
+        state = super().state_dict()
+        state["push_curriculum"] = self.push_curriculum.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
         self.push_curriculum.load_state_dict(state["push_curriculum"])
+        super().load_state_dict(state)
 
     # ------------------------------------------------------------------------------------------ rewards
     def _reward_head_height(self, k: float) -> torch.Tensor:
