@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import sts_gym.envs  # noqa: F401
-from sts_gym.envs.g1.g1_sts_config import PAPER_KV
+from sts_gym.robots.g1 import PAPER_KV
 from sts_gym.utils.actuation import holding_torques, steady_authority
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry

@@ -1,8 +1,9 @@
 """A generic PD-controlled humanoid on the batched simulator.
 
-PD targets (the paper's Eq. 2-3), proprioceptive observations (Eq. 1), terminations, reward terms (one
-`RewardTerm` each in `cfg.rewards.terms`, bound to a `_reward_<name>` method and gated per env by its stage), the
-running return scaler, masked resets, and one `post_physics_step` where termination, rewards, curricula, resets
+PD targets (the paper's Eq. 2-3), observation terms (`cfg.observations.policy`, each an `_obs_<name>` method),
+termination terms (one `TerminationTerm` each in `cfg.termination.terms`, bound to a `_terminate_<name>` method),
+reward terms (one `RewardTerm` each in `cfg.rewards.terms`, bound to a `_reward_<name>` method and gated per env by
+its stage), the running return scaler, masked resets, and one `post_physics_step` where termination, rewards, curricula, resets
 and observations happen in that order. Nothing in `step()` syncs with the host or loops over envs.
 
 A world given a NaN/inf action, or whose joint state turns NaN/inf, is terminated and reset in that step with a
@@ -18,6 +19,8 @@ from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
 from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
+from sts_gym.envs.base.terms import (bind_observation_terms, bind_termination_terms, check_noise_scales,
+                                     check_robot_fields)
 from sts_gym.utils.errors import UserError
 from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
@@ -64,8 +67,13 @@ class Humanoid(BaseTask):
     reward_stages: tuple[str, ...] = ("common",)
 
     def __init__(self, cfg, device: str, headless: bool = True):
-        # Checked before the model is compiled, so that a misnamed term, stage or parameter fails at once.
+        # Checked before the model is compiled, so that an unset robot field or a misnamed term, stage or
+        # parameter fails at once.
+        check_robot_fields(cfg)
         self.reward_bindings = bind_reward_terms(self, cfg.rewards, self.reward_stages)
+        self.termination_functions = bind_termination_terms(self, cfg.termination)
+        self.policy_terms = bind_observation_terms(self, cfg.observations.policy, "cfg.observations.policy")
+        check_noise_scales(self, cfg.noise.scales)
         super().__init__(cfg, device, headless)
         self._init_indices()
         self._init_buffers()
@@ -141,7 +149,7 @@ class Humanoid(BaseTask):
         self.just_reset = torch.ones(n, dtype=torch.bool, device=dev)
         self.com_prev = torch.zeros(n, 3, device=dev)
         self.head_prev = torch.zeros(n, device=dev)
-        self.obs_noise_scale = self._noise_scale_vec()
+        self.obs_noise_scale: torch.Tensor | None = None  # per policy entry, on the first observation
         self.step_observers: list = []  # callables(env) run every step after the rewards, before resets
 
     # ------------------------------------------------------------------------------------------ state views
@@ -210,21 +218,27 @@ class Humanoid(BaseTask):
         self.extras["time_outs"] = self.time_out_buf
 
     def check_termination(self) -> None:
-        t = self.cfg.termination
         finite_state = torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1)
         self.nonfinite_buf = ~finite_state | self._nonfinite_action
         self._nonfinite_resets_since_log += self.nonfinite_buf.sum()
-        self.terminated_buf = (
-            (self.com[:, 2] < t.com_z_below)
-            | (self.trunk_roll.abs() > t.abs_roll_above)
-            | (self.trunk_pitch.abs() > t.abs_pitch_above)
-            | self.nonfinite_buf
-        )
+        terminated = self.nonfinite_buf
+        for check in self.termination_functions.values():
+            terminated = terminated | check()
+        self.terminated_buf = terminated
         task_failed = self.task_terminations()
         if task_failed is not None:
             self.terminated_buf = self.terminated_buf | task_failed
         self.time_out_buf = (self.episode_length_buf >= self.episode_limit) & ~self.nonfinite_buf
         self.reset_buf = self.terminated_buf | self.time_out_buf
+
+    def _terminate_com_height_below(self, z: float) -> torch.Tensor:
+        return self.com[:, 2] < z
+
+    def _terminate_abs_roll_above(self, angle: float) -> torch.Tensor:
+        return self.trunk_roll.abs() > angle
+
+    def _terminate_abs_pitch_above(self, angle: float) -> torch.Tensor:
+        return self.trunk_pitch.abs() > angle
 
     def task_terminations(self) -> torch.Tensor | None:
         """Hook: (N,) bool, the task's own failures this step (ended without bootstrapping); None = none."""
@@ -277,43 +291,59 @@ class Humanoid(BaseTask):
         return self.obs
 
     # ------------------------------------------------------------------------------------------ observations
-    def imu_readings(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Torso gyro and accelerometer; an env just reset starts at rest, so it reads zero rate and gravity."""
+    def imu_gyro(self) -> torch.Tensor:
+        """Torso gyro; an env just reset starts at rest, so it reads zero rate."""
         gyro = self.sim.sensordata[:, self.gyro_slice]
+        return torch.where(self.just_reset.unsqueeze(1), 0.0, gyro)
+
+    def imu_acc(self) -> torch.Tensor:
+        """Torso accelerometer; an env just reset starts at rest, so it reads gravity."""
         acc = self.sim.sensordata[:, self.acc_slice]
         site_rot = self.sim.site_xmat[:, self.imu_site].reshape(-1, 3, 3)
         acc_at_rest = GRAVITY * site_rot[:, 2, :]  # R^T (0, 0, g): the world z axis in the site frame
-        m = self.just_reset.unsqueeze(1)
-        return torch.where(m, 0.0, gyro), torch.where(m, acc_at_rest, acc)
+        return torch.where(self.just_reset.unsqueeze(1), acc_at_rest, acc)
 
-    def proprioception(self) -> torch.Tensor:
-        """The paper's 97-D vector: [g_b, omega_b, a_b, q, qdot, a_{t-1}, beta_max]."""
-        gyro, acc = self.imu_readings()
-        return torch.cat(
-            (
-                qmath.projected_gravity(self.torso_quat),
-                gyro,
-                acc,
-                self.dof_pos,
-                self.dof_vel,
-                self.actions,
-                self.beta_max.unsqueeze(1),
-            ),
-            dim=1,
-        )
+    # Observation terms (cfg.observations.policy), each (N, k).
+    def _obs_gravity(self) -> torch.Tensor:
+        return qmath.projected_gravity(self.torso_quat)
+
+    def _obs_gyro(self) -> torch.Tensor:
+        return self.imu_gyro()
+
+    def _obs_acc(self) -> torch.Tensor:
+        return self.imu_acc()
+
+    def _obs_dof_pos(self) -> torch.Tensor:
+        return self.dof_pos
+
+    def _obs_dof_vel(self) -> torch.Tensor:
+        return self.dof_vel
+
+    def _obs_actions(self) -> torch.Tensor:
+        return self.actions
+
+    def _obs_beta_max(self) -> torch.Tensor:
+        return self.beta_max.unsqueeze(1)
+
+    def policy_observations(self) -> torch.Tensor:
+        """The terms of cfg.observations.policy, concatenated in order (g1_sts: the paper's 97-D vector)."""
+        parts = [term() for _, term in self.policy_terms]
+        if self.obs_noise_scale is None:
+            self.obs_noise_scale = self._noise_scale_vec([p.shape[1] for p in parts])
+        return torch.cat(parts, dim=1)
 
     def privileged_observations(self) -> torch.Tensor:
         """Extra critic inputs; none for the generic humanoid."""
         return torch.zeros(self.num_envs, 0, device=self.device)
 
-    def _noise_scale_vec(self) -> torch.Tensor:
-        s, na = self.cfg.noise.scales, self.num_actions
-        parts = [[s.gravity] * 3, [s.gyro] * 3, [s.acc] * 3, [s.dof_pos] * na, [s.dof_vel] * na, [0.0] * na, [0.0]]
-        vec = torch.tensor([v for p in parts for v in p], device=self.device)
+    def _noise_scale_vec(self, widths: list[int]) -> torch.Tensor:
+        s = self.cfg.noise.scales
+        values = [float(getattr(s, name, 0.0)) for name, _ in self.policy_terms]
+        vec = torch.tensor([v for v, w in zip(values, widths) for _ in range(w)], device=self.device)
         return vec * self.cfg.noise.scale
 
     def compute_observations(self) -> None:
-        policy = self.proprioception()
+        policy = self.policy_observations()
         critic = torch.cat((policy, self.privileged_observations()), dim=1)
         if self.cfg.noise.add_noise:
             policy = policy + (2 * torch.rand_like(policy) - 1) * self.obs_noise_scale

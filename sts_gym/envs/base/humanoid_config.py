@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from sts_gym.envs.base.base_config import BaseConfig
+from sts_gym.envs.base.terms import TerminationTerm
 
 
 class HumanoidCfg(BaseConfig):
@@ -18,17 +19,20 @@ class HumanoidCfg(BaseConfig):
     class env:
         num_envs = 4096
         episode_length_s = 40.0
-        num_actions = 29
+        num_actions: int | None = None  # the robot's actuated joints
 
     class asset:
-        scene_xml = "{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml"
-        joint_names: list[str] = []  # policy order; filled by the robot's config
-        root_body = "pelvis"
-        torso_body = "torso_link"
-        head_site = "head"
-        gyro_sensor = "imu_gyro"
-        acc_sensor = "imu_acc"
-        foot_bodies = ["left_ankle_roll_link", "right_ankle_roll_link"]
+        """The robot: a task config copies these from a robot description (sts_gym/robots/, e.g. g1.py). Each is
+        required; the env names the first one left unset when it is built (sts_gym/envs/base/terms.py)."""
+
+        scene_xml: str | None = None  # "{STS_GYM_ROOT}/..." is filled in
+        joint_names: list[str] = []  # actuated joints, policy order = the model's actuator order
+        root_body: str | None = None
+        torso_body: str | None = None
+        head_site: str | None = None
+        gyro_sensor: str | None = None
+        acc_sensor: str | None = None
+        foot_bodies: list[str] = []
 
     class control:
         # u = clip(q + a * action_scale * beta_max, q_min + m, q_max - m); tau = kp (u - q) - kd qdot in the physics
@@ -43,9 +47,20 @@ class HumanoidCfg(BaseConfig):
         target_limit_margin = 0.0
 
     class termination:
-        com_z_below = 0.35  # m
-        abs_roll_above = 0.5  # rad, trunk
-        abs_pitch_above = 1.0  # rad, trunk
+        class terms:
+            """One `TerminationTerm(params={...})` per check (sts_gym/envs/base/terms.py), bound to the env's
+            `_terminate_<name>`; None turns an inherited one off. The defaults suit a humanoid that starts
+            upright; a task's own failures may also come from its `task_terminations` hook."""
+
+            com_height_below = TerminationTerm(params={"z": 0.35})  # m, the whole-body COM
+            abs_roll_above = TerminationTerm(params={"angle": 0.5})  # rad, trunk
+            abs_pitch_above = TerminationTerm(params={"angle": 1.0})  # rad, trunk
+
+    class observations:
+        # The policy observation: the env's `_obs_<name>` terms, concatenated in this order; the critic sees these
+        # and the env's privileged_observations(). Humanoid's terms: gravity (projected, trunk frame), gyro, acc
+        # (trunk IMU), dof_pos, dof_vel, actions (the last action), beta_max (the action-scale factor).
+        policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions"]
 
     class rewards:
         class terms:
@@ -69,6 +84,8 @@ class HumanoidCfg(BaseConfig):
         scale = 1.0
 
         class scales:
+            """Uniform noise amplitude per entry of each policy observation term, by term name (0 if not set)."""
+
             gravity = 0.05
             gyro = 0.2
             acc = 0.5

@@ -91,12 +91,14 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
             raise RewardTermError(f"{where}.weight must be a finite number, got {weight!r}")
         if not isinstance(spec.params, Mapping):
             raise RewardTermError(f"{where}.params must be a dict of keyword arguments, got {spec.params!r}")
-        _check_params(where, owner, name, function, spec.params)
+        check_params(where, f"{owner}._reward_{name}", function, spec.params)
         bound[name] = BoundTerm(spec, functools.partial(function, **spec.params) if spec.params else function)
     return bound
 
 
-def _check_params(where: str, owner: str, name: str, function: Callable, params: Mapping[str, Any]) -> None:
+def check_params(where: str, method: str, function: Callable, params: Mapping[str, Any],
+                 error: type[Exception] = RewardTermError) -> None:
+    """Raise `error` unless `function(**params)` names every parameter it gets and gets every one it needs."""
     signature = inspect.signature(function)
     named = [p for p in signature.parameters.values() if p.kind in _NAMED]
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.parameters.values())
@@ -106,8 +108,7 @@ def _check_params(where: str, owner: str, name: str, function: Callable, params:
         problems = [f"unknown {', '.join(map(repr, unknown))}" if unknown else "",
                     f"missing {', '.join(map(repr, missing))}" if missing else ""]
         takes = ", ".join(p.name for p in named) + (", **kwargs" if takes_any else "")
-        raise RewardTermError(f"{where}.params: {' and '.join(p for p in problems if p)} for "
-                              f"{owner}._reward_{name}({takes})")
+        raise error(f"{where}.params: {' and '.join(p for p in problems if p)} for {method}({takes})")
 
 
 class RunningReturnScaler:

@@ -98,18 +98,14 @@ class G1Sts(Humanoid):
         self.brace_pairs = pair.to(self.device)
 
     def _init_mirror(self) -> None:
-        """Left/right joint pairs and the sign that makes the mirror error zero for a symmetric pose."""
-        names = self.joint_names
-        left = [i for i, n in enumerate(names) if n.startswith("left_")]
-        if self.cfg.rewards.symmetry_joints == "legs":
-            left = [i for i in left if any(k in names[i] for k in ("hip", "knee", "ankle"))]
-        right = [names.index("right_" + names[i].removeprefix("left_")) for i in left]
-        # pitch-like joints mirror to the same angle, roll/yaw joints to the opposite one
-        sign = [1.0 if ("pitch" in names[i] or "knee" in names[i] or "elbow" in names[i]) else -1.0 for i in left]
-        self.mirror_left = torch.tensor(left, device=self.device)
-        self.mirror_right = torch.tensor(right, device=self.device)
-        self.mirror_sign = torch.tensor(sign, device=self.device)
-        self.waist_yaw_idx = names.index("waist_yaw_joint")
+        """The left/right joint pairs of cfg.asset.mirror_pairs ("legs" only, or every group) and their signs."""
+        names, groups = self.joint_names, self.cfg.asset.mirror_pairs
+        chosen = ["legs"] if self.cfg.rewards.symmetry_joints == "legs" else list(groups)
+        pairs = [p for g in chosen for p in groups[g]]
+        self.mirror_left = torch.tensor([names.index(p.left) for p in pairs], device=self.device)
+        self.mirror_right = torch.tensor([names.index(p.right) for p in pairs], device=self.device)
+        self.mirror_sign = torch.tensor([float(p.sign) for p in pairs], device=self.device)
+        self.waist_yaw_idx = names.index(self.cfg.asset.waist_yaw_joint)
 
     # ------------------------------------------------------------------------------------------ resets
     def set_evaluation_mode(self, lanes: torch.Tensor | None = None, poses: PoseLibrary | None = None) -> None:

@@ -4,42 +4,10 @@ from __future__ import annotations
 
 from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
 from sts_gym.envs.base.rewards import RewardTerm
+from sts_gym.envs.base.terms import TerminationTerm
+from sts_gym.robots.g1 import G1, G1_UNITREE
 from sts_gym.sts.constants import H_STAND
 
-G1_JOINTS = [
-    *(f"left_{j}_joint" for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")),
-    *(f"right_{j}_joint" for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")),
-    "waist_yaw_joint",
-    "waist_roll_joint",
-    "waist_pitch_joint",
-    *(f"left_{j}_joint" for j in ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_roll",
-                                   "wrist_pitch", "wrist_yaw")),
-    *(f"right_{j}_joint" for j in ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_roll",
-                                    "wrist_pitch", "wrist_yaw")),
-]
-
-# Per-step action scale s (rad per unit action, before beta_max), from the paper's released evaluation package.
-_LEG_SCALE = [0.2, 0.04, 0.04, 0.25, 0.12, 0.03]
-_WAIST_SCALE = [0.03, 0.03, 0.03]
-_ARM_SCALE = [0.04, 0.03, 0.03, 0.15, 0.02, 0.02, 0.02]
-# Unitree's published MuJoCo deployment gains (kp N m/rad, kd N m s/rad): the g1_sts_unitree variant.
-_LEG_KP, _LEG_KD = [100, 100, 100, 150, 40, 40], [2, 2, 2, 4, 2, 2]
-_WAIST_KP, _WAIST_KD = [150, 150, 150], [3, 3, 3]
-_ARM_KP, _ARM_KD = [100, 100, 50, 50, 20, 20, 20], [2, 2, 2, 2, 1, 1, 1]
-UNITREE_KP = _LEG_KP * 2 + _WAIST_KP + _ARM_KP * 2
-UNITREE_KD = _LEG_KD * 2 + _WAIST_KD + _ARM_KD * 2
-
-# The paper's actuation as trained (its released MJCF under MuJoCo 3.4): kp 200 on every joint and the damping
-# that MuJoCo 3.4 compiled from dampratio 2, set explicitly because MuJoCo 4.0 compiles dampratio differently
-# (g1_29dof_figures.json: paper_protocol_figures.released_actuation.kv_as_trained_Nms_per_rad, G1_JOINTS order).
-PAPER_KP = [200.0] * 29
-PAPER_KV = [
-    54.405, 50.072, 12.436, 20.045, 6.394, 5.765,
-    54.405, 50.073, 12.432, 20.045, 6.394, 5.765,
-    29.455, 47.232, 44.545,
-    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
-    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
-]
 
 
 class G1StsCfg(HumanoidCfg):
@@ -51,40 +19,57 @@ class G1StsCfg(HumanoidCfg):
         # The paper's 40 s, for envs at the final curriculum level; below it, curriculum.episode_length_below_top_s.
         episode_length_s = 40.0
         log_interval = 24  # steps between published episode statistics (one rsl-rl rollout)
+        num_actions = G1.num_actions
 
     class asset(HumanoidCfg.asset):
-        joint_names = G1_JOINTS
+        # The robot (sts_gym/robots/g1.py)
+        scene_xml = G1.scene_xml
+        joint_names = list(G1.joint_names)
+        root_body = G1.root_body
+        torso_body = G1.torso_body
+        head_site = G1.head_site
+        gyro_sensor = G1.gyro_sensor
+        acc_sensor = G1.acc_sensor
+        foot_bodies = list(G1.foot_bodies)
+        foot_touch_sensors = list(G1.foot_touch_sensors)  # 4 per foot at the sole corners (robots/g1.py's order)
+        foot_sites = list(G1.foot_sites)
+        mirror_pairs = dict(G1.mirror_pairs)  # by limb group; rewards.symmetry_joints picks the groups
+        waist_yaw_joint = G1.yaw_joints[0]
+        # The sit-to-stand scene and task
         seat_geom = "seat"
         pelvis_touch_sensor = "pelvis_touch"  # its site is where the seat load acts when nothing touches the seat
         # The seat's whole load (pelvis and hip links): a contact sensor, as a touch sensor sees only its own body.
         seat_contact_sensor = "seat_contact"
-        # Touch zones, 4 per foot at the sole corners, in the order left (toe-l, toe-r, heel-l, heel-r), right.
-        foot_touch_sensors = [
-            f"{side}_{x}_{y}_touch" for side in ("left", "right") for x in ("toe", "heel") for y in ("left", "right")
-        ]
-        foot_sites = ["left_foot", "right_foot"]
         pose_library = "{STS_GYM_ROOT}/resources/robots/g1/poses/g1_sts_poses.npz"
 
     class control(HumanoidCfg.control):
-        action_scale = _LEG_SCALE * 2 + _WAIST_SCALE + _ARM_SCALE * 2
-        kp = PAPER_KP
-        kd = PAPER_KV
-        joint_armature = 0.01  # the released model's, on every actuated joint
+        # The paper's actuation (sts_gym/robots/g1.py)
+        action_scale = list(G1.action_scale)
+        kp = list(G1.kp)
+        kd = list(G1.kd)
+        joint_armature = G1.armature  # the released model's, on every actuated joint
         # The released model's joint friction: 2-4% of env-steps/s on an H100 (side by side with and without).
         # With it MuJoCo Warp and MuJoCo C drift apart faster step by step (6e-4 vs 1e-6 rad after 10 steps from
         # one state), yet 16 evaluation trials ended the same in both (README, Results).
-        joint_frictionloss: float | None = 0.3
+        joint_frictionloss: float | None = G1.frictionloss
         # Targets on a limit pinned 12 joints of the first trained policy there (arms, waist, ankles), out of
         # range by 0.1-25 mrad on MuJoCo's soft limit: S_q 0.28. 0.02 rad inside: 0.54, same policy (README).
         target_limit_margin = 0.02
 
     class termination(HumanoidCfg.termination):
-        com_z_below = 0.35
-        abs_roll_above = 0.5
-        abs_pitch_above = 1.0
+        class terms:
+            com_height_below = TerminationTerm(params={"z": 0.35})  # m
+            abs_roll_above = TerminationTerm(params={"angle": 0.5})  # rad, trunk
+            abs_pitch_above = TerminationTerm(params={"angle": 1.0})  # rad, trunk
+
         # Still seated (rise fraction below rise.low_below) this long into an episode: a failed attempt, ended
         # without bootstrapping, so that sitting out the episode cannot out-earn trying. None: off (the paper).
         seated_timeout_s: float | None = 8.0
+
+    class observations(HumanoidCfg.observations):
+        # The paper's 97-D vector (Eq. 1): [g_b, omega_b, a_b, q, qdot, a_{t-1}, beta_max]; the shipped checkpoint
+        # (resources/policies/g1_sts) reads exactly this order.
+        policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions", "beta_max"]
 
     class rise:
         """Rise fraction rho = (h_head - h0) / max(h_stand - h0, eps) and its stage boundaries."""
@@ -203,10 +188,10 @@ class G1StsUnitreeCfg(G1StsCfg):
     """g1_sts with Unitree's deployment gains and the model file's own (the real G1's) armature, no joint friction."""
 
     class control(G1StsCfg.control):
-        kp = UNITREE_KP
-        kd = UNITREE_KD
-        joint_armature = None
-        joint_frictionloss = None
+        kp = list(G1_UNITREE.kp)
+        kd = list(G1_UNITREE.kd)
+        joint_armature = G1_UNITREE.armature
+        joint_frictionloss = G1_UNITREE.frictionloss
 
 
 class G1StsCfgPPO(HumanoidCfgPPO):

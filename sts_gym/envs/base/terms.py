@@ -1,0 +1,122 @@
+"""Termination and observation terms declared in a task's config, and the robot fields every humanoid task sets.
+
+Terminations, in `termination.terms`, one `TerminationTerm(params={...})` each, bound to the env's
+`_terminate_<name>(**params)`, which returns (N,) bool: the envs that failed this step (ended without
+bootstrapping). An entry set to None is off, so a task drops an inherited one::
+
+    class termination(HumanoidCfg.termination):
+        class terms(HumanoidCfg.termination.terms):
+            abs_pitch_above = None                                  # a task that starts lying down
+            com_height_below = TerminationTerm(params={"z": 0.2})
+
+Observations, in `observations.policy`: the names of the env's `_obs_<name>()` methods, each (N, k), concatenated
+in that order; `noise.scales.<name>` (if set) is the uniform noise on that term's entries.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from sts_gym.envs.base.rewards import check_params, reward_terms_of
+from sts_gym.utils.errors import UserError
+
+LEGACY_TERMINATION_FIELDS = ("com_z_below", "abs_roll_above", "abs_pitch_above")
+
+# The robot fields a humanoid task must set (HumanoidCfg leaves them empty): cfg section, field, what it is.
+REQUIRED_ROBOT_FIELDS = (
+    ("env", "num_actions", "the number of actuated joints"),
+    ("asset", "scene_xml", "the MJCF scene file"),
+    ("asset", "joint_names", "the actuated joints in policy order"),
+    ("asset", "root_body", "the floating base body"),
+    ("asset", "torso_body", "the body whose orientation is the trunk's"),
+    ("asset", "head_site", "the site whose height is the head's"),
+    ("asset", "gyro_sensor", "the trunk IMU's gyro sensor"),
+    ("asset", "acc_sensor", "the trunk IMU's accelerometer sensor"),
+    ("asset", "foot_bodies", "the foot bodies"),
+    ("control", "action_scale", "rad per unit action, per joint"),
+    ("control", "kp", "PD stiffness per joint"),
+    ("control", "kd", "PD damping per joint"),
+)
+
+
+class TaskConfigError(UserError, ValueError):
+    """A task config the env cannot be built from: a robot field not set, a term with no function, bad params."""
+
+
+@dataclass
+class TerminationTerm:
+    """One termination check: the keyword arguments of the env's `_terminate_<name>`."""
+
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+def check_robot_fields(cfg: Any) -> None:
+    """Raise TaskConfigError naming the first robot field the task config left unset (None or empty)."""
+    for section, name, what in REQUIRED_ROBOT_FIELDS:
+        value = getattr(getattr(cfg, section, None), name, None)
+        if value is None or (not isinstance(value, (int, float)) and len(value) == 0):
+            raise TaskConfigError(
+                f"cfg.{section}.{name} is not set ({what}): HumanoidCfg names no robot; set it in the task config's "
+                f"`class {section}`, e.g. from a robot description in sts_gym/robots/ (g1.py: G1.{name})")
+
+
+def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable]:
+    """Check `termination_cfg.terms` against `env` and bind each entry that is not None to `env._terminate_<name>`."""
+    legacy = [k for k in LEGACY_TERMINATION_FIELDS if hasattr(termination_cfg, k)]
+    if legacy:
+        raise TaskConfigError(
+            f"cfg.termination.{legacy[0]}: terminations are now one TerminationTerm(params={{...}}) each in "
+            "cfg.termination.terms (com_height_below z, abs_roll_above angle, abs_pitch_above angle; "
+            "sts_gym.envs.base.terms)")
+    terms = getattr(termination_cfg, "terms", None)
+    if terms is None:
+        raise TaskConfigError("cfg.termination.terms is not set: declare the task's terminations there "
+                              "(an empty class for none)")
+    owner = type(env).__name__
+    known = sorted(k.removeprefix("_terminate_") for k in dir(type(env)) if k.startswith("_terminate_"))
+    bound = {}
+    for name, spec in reward_terms_of(terms).items():
+        where = f"cfg.termination.terms.{name}"
+        if spec is None:
+            continue
+        if not isinstance(spec, TerminationTerm):
+            raise TaskConfigError(f"{where} must be a TerminationTerm(params={{...}}) or None, got {spec!r}")
+        function = getattr(env, f"_terminate_{name}", None)
+        if not callable(function):
+            raise TaskConfigError(f"{where}: {owner} has no method _terminate_{name}; its terminations: "
+                                  f"{', '.join(known)}")
+        if not isinstance(spec.params, Mapping):
+            raise TaskConfigError(f"{where}.params must be a dict of keyword arguments, got {spec.params!r}")
+        check_params(where, f"{owner}._terminate_{name}", function, spec.params, error=TaskConfigError)
+        bound[name] = functools.partial(function, **spec.params) if spec.params else function
+    return bound
+
+
+def bind_observation_terms(env: Any, names: Any, where: str) -> list[tuple[str, Callable]]:
+    """`env._obs_<name>` for each name in `names`, in order; TaskConfigError for an unknown or repeated name."""
+    owner = type(env).__name__
+    known = sorted(k.removeprefix("_obs_") for k in dir(type(env)) if k.startswith("_obs_"))
+    if isinstance(names, str) or not names:
+        raise TaskConfigError(f"{where} must be a non-empty list of observation terms of {owner}: {', '.join(known)}")
+    bound = []
+    for name in names:
+        function = getattr(env, f"_obs_{name}", None)
+        if not callable(function):
+            raise TaskConfigError(f"{where}: {owner} has no observation term {name!r} (method _obs_{name}); its "
+                                  f"terms: {', '.join(known)}")
+        if name in (b[0] for b in bound):
+            raise TaskConfigError(f"{where}: {name!r} is listed twice")
+        bound.append((name, function))
+    return bound
+
+
+def check_noise_scales(env: Any, scales_cfg: Any) -> None:
+    """Every `noise.scales` entry must name an observation term of the env (a typo would add no noise)."""
+    known = {k.removeprefix("_obs_") for k in dir(type(env)) if k.startswith("_obs_")}
+    unknown = [k for k in reward_terms_of(scales_cfg) if k not in known]
+    if unknown:
+        raise TaskConfigError(f"cfg.noise.scales.{unknown[0]}: {type(env).__name__} has no observation term "
+                              f"{unknown[0]!r}; its terms: {', '.join(sorted(known))}")
