@@ -62,6 +62,22 @@ class HumanoidRobot:
     def num_actions(self) -> int:
         return len(self.joint_names)
 
+    def asset_cfg(self) -> type:
+        """A config class of the robot's `asset` fields, to mix into a task's: `class asset(G1.asset_cfg(),
+        HumanoidCfg.asset)` (lists, so that `--set` can edit them)."""
+        fields = dict(scene_xml=self.scene_xml, joint_names=list(self.joint_names), root_body=self.root_body,
+                      torso_body=self.torso_body, head_site=self.head_site, gyro_sensor=self.gyro_sensor,
+                      acc_sensor=self.acc_sensor, foot_bodies=list(self.foot_bodies), foot_sites=list(self.foot_sites),
+                      foot_touch_sensors=list(self.foot_touch_sensors), mirror_pairs=dict(self.mirror_pairs),
+                      yaw_joints=list(self.yaw_joints))
+        return type(f"{self.name}_asset", (), fields)
+
+    def control_cfg(self) -> type:
+        """A config class of the robot's `control` fields: `class control(G1.control_cfg(), HumanoidCfg.control)`."""
+        fields = dict(action_scale=list(self.action_scale), kp=list(self.kp), kd=list(self.kd),
+                      joint_armature=self.armature, joint_frictionloss=self.frictionloss)
+        return type(f"{self.name}_control", (), fields)
+
     def with_gains(self, kp, kd, armature: float | None = None, frictionloss: float | None = None) -> HumanoidRobot:
         """The same robot with other PD gains (and armature / friction: None keeps the model file's)."""
         from dataclasses import replace

@@ -87,7 +87,7 @@ class Humanoid(BaseTask):
             if len(values) != nu:
                 raise ValueError(f"cfg.control.{name} has {len(values)} entries; the model has {nu} actuators")
         kp, kd = np.asarray(ctrl.kp, dtype=float), np.asarray(ctrl.kd, dtype=float)
-        # MuJoCo position actuator: force = kp * ctrl - kp * q - kv * qdot, clamped to forcerange (the G1's limits).
+        # MuJoCo position actuator: force = kp * ctrl - kp * q - kv * qdot, clamped to the model's forcerange.
         mjm.actuator_gainprm[:, 0] = kp
         mjm.actuator_biasprm[:, 1] = -kp
         mjm.actuator_biasprm[:, 2] = -kd

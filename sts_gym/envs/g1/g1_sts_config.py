@@ -21,37 +21,21 @@ class G1StsCfg(HumanoidCfg):
         log_interval = 24  # steps between published episode statistics (one rsl-rl rollout)
         num_actions = G1.num_actions
 
-    class asset(HumanoidCfg.asset):
-        # The robot (sts_gym/robots/g1.py)
-        scene_xml = G1.scene_xml
-        joint_names = list(G1.joint_names)
-        root_body = G1.root_body
-        torso_body = G1.torso_body
-        head_site = G1.head_site
-        gyro_sensor = G1.gyro_sensor
-        acc_sensor = G1.acc_sensor
-        foot_bodies = list(G1.foot_bodies)
-        foot_touch_sensors = list(G1.foot_touch_sensors)  # 4 per foot at the sole corners (robots/g1.py's order)
-        foot_sites = list(G1.foot_sites)
-        mirror_pairs = dict(G1.mirror_pairs)  # by limb group; rewards.symmetry_joints picks the groups
+    class asset(G1.asset_cfg(), HumanoidCfg.asset):
+        """The G1 (sts_gym/robots/g1.py: model, joints, bodies, sites, sensors; foot_touch_sensors: 4 per foot at
+        the sole corners; mirror_pairs by limb group, of which rewards.symmetry_joints picks), and the scene's
+        chair and the pose library."""
+
         waist_yaw_joint = G1.yaw_joints[0]
-        # The sit-to-stand scene and task
         seat_geom = "seat"
         pelvis_touch_sensor = "pelvis_touch"  # its site is where the seat load acts when nothing touches the seat
         # The seat's whole load (pelvis and hip links): a contact sensor, as a touch sensor sees only its own body.
         seat_contact_sensor = "seat_contact"
         pose_library = "{STS_GYM_ROOT}/resources/robots/g1/poses/g1_sts_poses.npz"
 
-    class control(HumanoidCfg.control):
-        # The paper's actuation (sts_gym/robots/g1.py)
-        action_scale = list(G1.action_scale)
-        kp = list(G1.kp)
-        kd = list(G1.kd)
-        joint_armature = G1.armature  # the released model's, on every actuated joint
-        # The released model's joint friction: 2-4% of env-steps/s on an H100 (side by side with and without).
-        # With it MuJoCo Warp and MuJoCo C drift apart faster step by step (6e-4 vs 1e-6 rad after 10 steps from
-        # one state), yet 16 evaluation trials ended the same in both (README, Results).
-        joint_frictionloss: float | None = G1.frictionloss
+    class control(G1.control_cfg(), HumanoidCfg.control):
+        # The paper's actuation (sts_gym/robots/g1.py): its action scales, kp, kv, and the released model's
+        # armature and joint friction on every actuated joint.
         # Targets on a limit pinned 12 joints of the first trained policy there (arms, waist, ankles), out of
         # range by 0.1-25 mrad on MuJoCo's soft limit: S_q 0.28. 0.02 rad inside: 0.54, same policy (README).
         target_limit_margin = 0.02
@@ -187,11 +171,8 @@ class G1StsCfg(HumanoidCfg):
 class G1StsUnitreeCfg(G1StsCfg):
     """g1_sts with Unitree's deployment gains and the model file's own (the real G1's) armature, no joint friction."""
 
-    class control(G1StsCfg.control):
-        kp = list(G1_UNITREE.kp)
-        kd = list(G1_UNITREE.kd)
-        joint_armature = G1_UNITREE.armature
-        joint_frictionloss = G1_UNITREE.frictionloss
+    class control(G1_UNITREE.control_cfg(), G1StsCfg.control):
+        pass
 
 
 class G1StsCfgPPO(HumanoidCfgPPO):
