@@ -42,7 +42,7 @@ class StandCfg(HumanoidCfg):
 
 def test_humanoid_cfg_names_no_robot():
     cfg = HumanoidCfg()
-    for section, name, _ in REQUIRED_ROBOT_FIELDS:
+    for section, name in (path.split(".") for path in REQUIRED_ROBOT_FIELDS):
         assert getattr(getattr(cfg, section), name) in (None, []), f"HumanoidCfg.{section}.{name}"
 
 
@@ -69,8 +69,9 @@ def test_a_robot_description_checks_its_lists():
     assert isinstance(G1, HumanoidRobot)
 
 
-@pytest.mark.parametrize("section, name, _", REQUIRED_ROBOT_FIELDS)
-def test_an_unset_robot_field_is_named_at_env_build(section, name, _):
+@pytest.mark.parametrize("path", REQUIRED_ROBOT_FIELDS)
+def test_an_unset_robot_field_is_named_at_env_build(path):
+    section, name = path.split(".")
     cfg = StandCfg()
     setattr(getattr(cfg, section), name, [] if isinstance(getattr(getattr(cfg, section), name), list) else None)
     with pytest.raises(TaskConfigError, match=rf"cfg\.{section}\.{name} is not set .*set it in the task config's "
@@ -140,8 +141,8 @@ def test_termination_term_errors(change, message):
 
 
 @pytest.mark.parametrize("policy, message", [
-    (["gravity", "gyroo"], r"cfg\.observations\.policy: Humanoid has no observation term 'gyroo' \(method "
-                           r"_obs_gyroo\); its terms: acc, actions, beta_max, dof_pos"),
+    (["gravity", "gyroo"], r"cfg\.observations\.policy: Humanoid has no method _obs_gyroo; its observation terms: "
+                           r"acc, actions, beta_max, dof_pos"),
     (["gravity", "gravity"], r"'gravity' is listed twice"),
     ([], r"must be a non-empty list"),
 ])

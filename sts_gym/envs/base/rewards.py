@@ -73,16 +73,12 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
             f"cfg.rewards.{legacy[0]}: reward terms are now one RewardTerm(weight, stage=..., params={{...}}) each in "
             "cfg.rewards.terms (sts_gym.envs.base.rewards); move the weights, stages and coefficients there")
     owner = type(env).__name__
-    functions = sorted(k.removeprefix("_reward_") for k in dir(type(env)) if k.startswith("_reward_"))
     bound = {}
     for name, spec in reward_terms_of(rewards_cfg.terms).items():
         where = f"cfg.rewards.terms.{name}"
         if not isinstance(spec, RewardTerm):
             raise RewardTermError(f"{where} must be a RewardTerm(weight, stage=..., params={{...}}), got {spec!r}")
-        function = getattr(env, f"_reward_{name}", None)
-        if not callable(function):
-            raise RewardTermError(f"{where}: {owner} has no method _reward_{name}; its reward terms: "
-                                  f"{', '.join(functions)}")
+        function = term_method(env, "_reward_", name, where, "reward terms", RewardTermError)
         if spec.stage not in stages:
             raise RewardTermError(f"{where}.stage {spec.stage!r} is not a stage of {owner}; its stages: "
                                   f"{', '.join(stages)}")
@@ -94,6 +90,15 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
         check_params(where, f"{owner}._reward_{name}", function, spec.params)
         bound[name] = BoundTerm(spec, functools.partial(function, **spec.params) if spec.params else function)
     return bound
+
+
+def term_method(env: Any, prefix: str, name: str, where: str, what: str, error: type[Exception]) -> Callable:
+    """`env.<prefix><name>`; `error` naming `where` and the env's known `what` (its `<prefix>*` methods) if none."""
+    function = getattr(env, f"{prefix}{name}", None)
+    if not callable(function):
+        known = sorted(k.removeprefix(prefix) for k in dir(type(env)) if k.startswith(prefix))
+        raise error(f"{where}: {type(env).__name__} has no method {prefix}{name}; its {what}: {', '.join(known)}")
+    return function
 
 
 def check_params(where: str, method: str, function: Callable, params: Mapping[str, Any],

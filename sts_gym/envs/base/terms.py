@@ -20,26 +20,26 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from sts_gym.envs.base.rewards import check_params, reward_terms_of
+from sts_gym.envs.base.rewards import check_params, reward_terms_of, term_method
 from sts_gym.utils.errors import UserError
 
 LEGACY_TERMINATION_FIELDS = ("com_z_below", "abs_roll_above", "abs_pitch_above")
 
-# The robot fields a humanoid task must set (HumanoidCfg leaves them empty): cfg section, field, what it is.
-REQUIRED_ROBOT_FIELDS = (
-    ("env", "num_actions", "the number of actuated joints"),
-    ("asset", "scene_xml", "the MJCF scene file"),
-    ("asset", "joint_names", "the actuated joints in policy order"),
-    ("asset", "root_body", "the floating base body"),
-    ("asset", "torso_body", "the body whose orientation is the trunk's"),
-    ("asset", "head_site", "the site whose height is the head's"),
-    ("asset", "gyro_sensor", "the trunk IMU's gyro sensor"),
-    ("asset", "acc_sensor", "the trunk IMU's accelerometer sensor"),
-    ("asset", "foot_bodies", "the foot bodies"),
-    ("control", "action_scale", "rad per unit action, per joint"),
-    ("control", "kp", "PD stiffness per joint"),
-    ("control", "kd", "PD damping per joint"),
-)
+# The robot fields a humanoid task must set (HumanoidCfg leaves them empty): "section.field" -> what it is.
+REQUIRED_ROBOT_FIELDS = {
+    "env.num_actions": "the number of actuated joints",
+    "asset.scene_xml": "the MJCF scene file",
+    "asset.joint_names": "the actuated joints in policy order",
+    "asset.root_body": "the floating base body",
+    "asset.torso_body": "the body whose orientation is the trunk's",
+    "asset.head_site": "the site whose height is the head's",
+    "asset.gyro_sensor": "the trunk IMU's gyro sensor",
+    "asset.acc_sensor": "the trunk IMU's accelerometer sensor",
+    "asset.foot_bodies": "the foot bodies",
+    "control.action_scale": "rad per unit action, per joint",
+    "control.kp": "PD stiffness per joint",
+    "control.kd": "PD damping per joint",
+}
 
 
 class TaskConfigError(UserError, ValueError):
@@ -55,12 +55,15 @@ class TerminationTerm:
 
 def check_robot_fields(cfg: Any) -> None:
     """Raise TaskConfigError naming the first robot field the task config left unset (None or empty)."""
-    for section, name, what in REQUIRED_ROBOT_FIELDS:
+    for path, what in REQUIRED_ROBOT_FIELDS.items():
+        section, name = path.split(".")
         value = getattr(getattr(cfg, section, None), name, None)
         if value is None or (not isinstance(value, (int, float)) and len(value) == 0):
+            mixin = "" if section == "env" else f"`class {section}(G1.{section}_cfg(), HumanoidCfg.{section})` or "
             raise TaskConfigError(
                 f"cfg.{section}.{name} is not set ({what}): HumanoidCfg names no robot; set it in the task config's "
-                f"`class {section}`, e.g. from a robot description in sts_gym/robots/ (g1.py: G1.{name})")
+                f"`class {section}` from a robot description in sts_gym/robots/, e.g. with G1 from "
+                f"sts_gym/robots/g1.py: {mixin}`{name} = G1.{name}`")
 
 
 def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable]:
@@ -76,7 +79,6 @@ def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable
         raise TaskConfigError("cfg.termination.terms is not set: declare the task's terminations there "
                               "(an empty class for none)")
     owner = type(env).__name__
-    known = sorted(k.removeprefix("_terminate_") for k in dir(type(env)) if k.startswith("_terminate_"))
     bound = {}
     for name, spec in reward_terms_of(terms).items():
         where = f"cfg.termination.terms.{name}"
@@ -84,10 +86,7 @@ def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable
             continue
         if not isinstance(spec, TerminationTerm):
             raise TaskConfigError(f"{where} must be a TerminationTerm(params={{...}}) or None, got {spec!r}")
-        function = getattr(env, f"_terminate_{name}", None)
-        if not callable(function):
-            raise TaskConfigError(f"{where}: {owner} has no method _terminate_{name}; its terminations: "
-                                  f"{', '.join(known)}")
+        function = term_method(env, "_terminate_", name, where, "terminations", TaskConfigError)
         if not isinstance(spec.params, Mapping):
             raise TaskConfigError(f"{where}.params must be a dict of keyword arguments, got {spec.params!r}")
         check_params(where, f"{owner}._terminate_{name}", function, spec.params, error=TaskConfigError)
@@ -97,19 +96,14 @@ def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable
 
 def bind_observation_terms(env: Any, names: Any, where: str) -> list[tuple[str, Callable]]:
     """`env._obs_<name>` for each name in `names`, in order; TaskConfigError for an unknown or repeated name."""
-    owner = type(env).__name__
-    known = sorted(k.removeprefix("_obs_") for k in dir(type(env)) if k.startswith("_obs_"))
     if isinstance(names, str) or not names:
-        raise TaskConfigError(f"{where} must be a non-empty list of observation terms of {owner}: {', '.join(known)}")
+        raise TaskConfigError(f"{where} must be a non-empty list of the names of {type(env).__name__}'s _obs_<name> "
+                              "methods")
     bound = []
     for name in names:
-        function = getattr(env, f"_obs_{name}", None)
-        if not callable(function):
-            raise TaskConfigError(f"{where}: {owner} has no observation term {name!r} (method _obs_{name}); its "
-                                  f"terms: {', '.join(known)}")
         if name in (b[0] for b in bound):
             raise TaskConfigError(f"{where}: {name!r} is listed twice")
-        bound.append((name, function))
+        bound.append((name, term_method(env, "_obs_", name, where, "observation terms", TaskConfigError)))
     return bound
 
 
