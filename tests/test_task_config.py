@@ -16,7 +16,9 @@ from sts_gym.envs.base.terms import REQUIRED_ROBOT_FIELDS, TaskConfigError, Term
 from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsUnitreeCfg
 from sts_gym.robots import HumanoidRobot
 from sts_gym.robots.g1 import G1, G1_UNITREE, PAPER_KV, UNITREE_KD, UNITREE_KP
+from sts_gym.utils.cli import get_args
 from sts_gym.utils.errors import UserError
+from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args
 from sts_gym.utils.task_registry import task_registry
 from sts_gym.utils import math as qmath
 
@@ -168,3 +170,13 @@ def test_g1_sts_declares_the_papers_observation_and_the_noise_follows_its_terms(
     env = Humanoid(cfg, "cpu")
     env.reset()
     assert env.obs_noise_scale.tolist() == pytest.approx([0.2] * 3 + [0.01] * 29 + [0.0])
+
+
+def test_set_turns_a_termination_term_off_or_changes_its_params():
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    update_cfg_from_args(cfg, None, get_args(["--set", "termination.terms.abs_pitch_above=None",
+                                              "--set", "termination.terms.com_height_below.params.z=0.3"]))
+    assert cfg.termination.terms.abs_pitch_above is None
+    assert cfg.termination.terms.com_height_below == TerminationTerm(params={"z": 0.3})
+    with pytest.raises(ConfigOverrideError, match=r"termination\.terms\.abs_roll_above is a config section"):
+        update_cfg_from_args(cfg, None, get_args(["--set", "termination.terms.abs_roll_above=0.4"]))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import dataclasses
 import inspect
 from typing import Any
 
@@ -65,7 +66,9 @@ def apply_override(cfg: Any, path: list[str], value: Any, text: str) -> None:
             )
         if i < len(path) - 1:
             node = _get(node, name)
-    if is_config_node(_get(node, path[-1])):
+    current = _get(node, path[-1])
+    # A term spec (a dataclass such as TerminationTerm) may be set to None: a termination term so set is off.
+    if is_config_node(current) and not (value is None and dataclasses.is_dataclass(current)):
         raise ConfigOverrideError(f"--set {text!r}: {'.'.join(path)} is a config section; set one of its fields")
     if isinstance(node, dict):
         node[path[-1]] = value
