@@ -180,3 +180,13 @@ def test_set_turns_a_termination_term_off_or_changes_its_params():
     assert cfg.termination.terms.com_height_below == TerminationTerm(params={"z": 0.3})
     with pytest.raises(ConfigOverrideError, match=r"termination\.terms\.abs_roll_above is a config section"):
         update_cfg_from_args(cfg, None, get_args(["--set", "termination.terms.abs_roll_above=0.4"]))
+
+
+def test_an_old_proprioception_override_is_an_error():
+    class Old(Humanoid):
+        def proprioception(self):
+            return self.dof_pos
+
+    with pytest.raises(TaskConfigError, match=r"Old\.proprioception\(\): the policy observation is now "
+                                              r"cfg\.observations\.policy"):
+        Old(StandCfg(), "cpu")
