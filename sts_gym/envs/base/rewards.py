@@ -73,16 +73,12 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
             f"cfg.rewards.{legacy[0]}: reward terms are now one RewardTerm(weight, stage=..., params={{...}}) each in "
             "cfg.rewards.terms (sts_gym.envs.base.rewards); move the weights, stages and coefficients there")
     owner = type(env).__name__
-    functions = sorted(k.removeprefix("_reward_") for k in dir(type(env)) if k.startswith("_reward_"))
     bound = {}
     for name, spec in reward_terms_of(rewards_cfg.terms).items():
         where = f"cfg.rewards.terms.{name}"
         if not isinstance(spec, RewardTerm):
             raise RewardTermError(f"{where} must be a RewardTerm(weight, stage=..., params={{...}}), got {spec!r}")
-        function = getattr(env, f"_reward_{name}", None)
-        if not callable(function):
-            raise RewardTermError(f"{where}: {owner} has no method _reward_{name}; its reward terms: "
-                                  f"{', '.join(functions)}")
+        function = term_method(env, "_reward_", name, where, "reward terms", RewardTermError)
         if spec.stage not in stages:
             raise RewardTermError(f"{where}.stage {spec.stage!r} is not a stage of {owner}; its stages: "
                                   f"{', '.join(stages)}")
@@ -91,12 +87,23 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
             raise RewardTermError(f"{where}.weight must be a finite number, got {weight!r}")
         if not isinstance(spec.params, Mapping):
             raise RewardTermError(f"{where}.params must be a dict of keyword arguments, got {spec.params!r}")
-        _check_params(where, owner, name, function, spec.params)
+        check_params(where, f"{owner}._reward_{name}", function, spec.params)
         bound[name] = BoundTerm(spec, functools.partial(function, **spec.params) if spec.params else function)
     return bound
 
 
-def _check_params(where: str, owner: str, name: str, function: Callable, params: Mapping[str, Any]) -> None:
+def term_method(env: Any, prefix: str, name: str, where: str, what: str, error: type[Exception]) -> Callable:
+    """`env.<prefix><name>`; `error` naming `where` and the env's known `what` (its `<prefix>*` methods) if none."""
+    function = getattr(env, f"{prefix}{name}", None)
+    if not callable(function):
+        known = sorted(k.removeprefix(prefix) for k in dir(type(env)) if k.startswith(prefix))
+        raise error(f"{where}: {type(env).__name__} has no method {prefix}{name}; its {what}: {', '.join(known)}")
+    return function
+
+
+def check_params(where: str, method: str, function: Callable, params: Mapping[str, Any],
+                 error: type[Exception] = RewardTermError) -> None:
+    """Raise `error` unless `function(**params)` names every parameter it gets and gets every one it needs."""
     signature = inspect.signature(function)
     named = [p for p in signature.parameters.values() if p.kind in _NAMED]
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.parameters.values())
@@ -106,8 +113,7 @@ def _check_params(where: str, owner: str, name: str, function: Callable, params:
         problems = [f"unknown {', '.join(map(repr, unknown))}" if unknown else "",
                     f"missing {', '.join(map(repr, missing))}" if missing else ""]
         takes = ", ".join(p.name for p in named) + (", **kwargs" if takes_any else "")
-        raise RewardTermError(f"{where}.params: {' and '.join(p for p in problems if p)} for "
-                              f"{owner}._reward_{name}({takes})")
+        raise error(f"{where}.params: {' and '.join(p for p in problems if p)} for {method}({takes})")
 
 
 class RunningReturnScaler:
