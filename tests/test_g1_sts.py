@@ -400,3 +400,22 @@ def test_episodes_below_the_final_level_are_short_and_at_it_the_papers_length():
     assert (env.episode_limit == env.max_episode_length).all()
     env.reset_idx(torch.ones(2, dtype=torch.bool))
     assert (env.episode_limit == env.max_episode_length).all()
+
+
+def test_randomised_episode_progress_stays_inside_each_episode_and_moves_no_level():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.env.episode_length_s = 0.2  # 10 control steps at the final level
+    cfg.curriculum.episode_length_below_top_s = 0.1  # 5 below it
+    cfg.termination.seated_timeout_s = 0.08  # 4 steps
+    cfg.assist.enabled = False
+    env = make_env(cfg, n=8)
+    env.curriculum.level.fill_(3)
+    env.reset_idx(torch.ones(8, dtype=torch.bool))
+    env.randomise_episode_progress()
+    assert (env.episode_length_buf >= 0).all() and (env.episode_length_buf < 4).all()
+    for _ in range(4):  # every shortened episode ends (seated time-out): no level moves
+        env.step(torch.zeros(8, 29))
+    assert (env.curriculum.level == 3).all() and not env.curriculum_holdout.any()
+    for _ in range(4):  # the next, whole episodes do count: seated out, one level down
+        env.step(torch.zeros(8, 29))
+    assert (env.curriculum.level == 2).all()

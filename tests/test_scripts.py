@@ -149,6 +149,10 @@ def test_the_shipped_chunk_resumes_with_its_curriculum(tmp_path):
     torch.testing.assert_close(fractions, counts / counts.sum(), atol=1.5 / 64, rtol=0)
     scaler = state["infos"]["env_state"]["reward_scaler"]
     assert float(env.reward_scaler.var) == pytest.approx(scaler["var"])
+    levels = env.curriculum.level.clone()
+    runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # as train.py calls it
+    # Episodes the random start cut short move no level: 24 steps end none of the resumed envs' own episodes.
+    assert torch.equal(env.curriculum.level, levels)
 
 
 def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(tmp_path):

@@ -101,6 +101,9 @@ class StsRunner(OnPolicyRunner):
 
             self.logger.log = log_then_check_for_stop
             try:
+                if init_at_random_ep_len and hasattr(self.env, "randomise_episode_progress"):
+                    self.env.randomise_episode_progress()  # per env, within its own episode length
+                    init_at_random_ep_len = False
                 super().learn(num_learning_iterations, init_at_random_ep_len)
             except _StopTraining as stop:
                 path = self._save_final_checkpoint()

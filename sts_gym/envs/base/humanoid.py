@@ -281,6 +281,15 @@ class Humanoid(BaseTask):
     def on_reset(self, mask: torch.Tensor) -> None:
         """Hook: per-world model fields and task state of the envs being reset (before kinematics)."""
 
+    def randomise_episode_progress(self) -> None:
+        """Desynchronise the episode ends: each env's step counter at a random point of its own episode.
+
+        The runner calls this instead of rsl-rl's `init_at_random_ep_len`, which draws up to `max_episode_length`
+        for every env and so ends at once the episodes of envs whose `episode_limit` is shorter.
+        """
+        draw = torch.rand(self.num_envs, device=self.device) * self.episode_limit
+        self.episode_length_buf.copy_(draw.long().clamp(max=self.episode_limit - 1))
+
     def reset(self) -> TensorDict:
         all_envs = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self.compute_derived()  # reset_idx logs the state it replaces

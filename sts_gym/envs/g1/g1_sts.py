@@ -53,6 +53,8 @@ class G1Sts(Humanoid):
         self.h0_lane0 = float(lane0.mean())
         gate = self.h0_lane0 + self.cfg.curriculum.gate_rise_fraction * (r.h_stand - self.h0_lane0)
         self.curriculum = AssistCurriculum(n, dev, cfg=self.cfg.curriculum, gate_height=gate, num_lanes=self.num_lanes)
+        # Envs whose current episode was cut short by randomise_episode_progress: its end moves no level.
+        self.curriculum_holdout = torch.zeros(n, dtype=torch.bool, device=dev)
         # rise_frac_off ablation: the stage boundaries as absolute head heights, fitted to the base chair.
         self.abs_low = self.h0_lane0 + r.low_below * (r.h_stand - self.h0_lane0)
         self.abs_standing = self.h0_lane0 + r.standing_from * (r.h_stand - self.h0_lane0)
@@ -218,6 +220,14 @@ class G1Sts(Humanoid):
         foot_quat = self.sim.xquat[:, self.foot_bodies]
         self.foot_tilt = qmath.tilt_angle(foot_quat).sum(dim=1)
 
+    def randomise_episode_progress(self) -> None:
+        """The base's, starting no env past its seated time-out; the shortened episodes move no curriculum level
+        (a resumed run would otherwise send every env it cut short one level down)."""
+        super().randomise_episode_progress()
+        if self.seated_timeout_steps is not None:
+            self.episode_length_buf.clamp_(max=max(self.seated_timeout_steps - 1, 0))
+        self.curriculum_holdout.fill_(True)
+
     def task_terminations(self) -> torch.Tensor | None:
         """Still seated `termination.seated_timeout_s` into the episode: a failed attempt."""
         if self.seated_timeout_steps is None:
@@ -230,7 +240,9 @@ class G1Sts(Humanoid):
         cur = self.curriculum
         cur.record_head_height(self.head_height)
         if not self.evaluation:  # the protocol runs at the checkpoint's beta_max throughout
-            cur.update(self.reset_buf, (self.assist_scale == 0.0) if self.gate_needs_unassisted_end else None)
+            done = self.reset_buf & ~self.curriculum_holdout
+            cur.update(done, (self.assist_scale == 0.0) if self.gate_needs_unassisted_end else None)
+            self.curriculum_holdout &= ~self.reset_buf
         self.beta_max.copy_(cur.beta_max)
 
     def privileged_observations(self) -> torch.Tensor:
