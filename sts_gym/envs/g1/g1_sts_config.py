@@ -9,7 +9,6 @@ from sts_gym.robots.g1 import G1, G1_UNITREE
 from sts_gym.sts.constants import H_STAND
 
 
-
 class G1StsCfg(HumanoidCfg):
     class env(HumanoidCfg.env):
         # Each env climbs the curriculum by its own episodes (about ten successes to the final level), so fewer envs
@@ -37,7 +36,8 @@ class G1StsCfg(HumanoidCfg):
         # The paper's actuation (sts_gym/robots/g1.py): its action scales, kp, kv, and the released model's
         # armature and joint friction on every actuated joint.
         # Targets on a limit pinned 12 joints of the first trained policy there (arms, waist, ankles), out of
-        # range by 0.1-25 mrad on MuJoCo's soft limit: S_q 0.28. 0.02 rad inside: 0.54, same policy (README).
+        # range by 0.1-25 mrad on MuJoCo's soft limit. 0.02 rad inside, the same policy's mean per-trial S_q went
+        # from 0.32 to 0.62 (16 CPU trials; README).
         target_limit_margin = 0.02
 
     class termination(HumanoidCfg.termination):
