@@ -1,16 +1,22 @@
 """The g1_stand env on Warp's CPU device: stepping, resets at standing references, pushes, the push curriculum,
-the actuation holding a standing reference without assist, and a 2-iteration training run."""
+the actuation holding a standing reference without assist, a 2-iteration training run, and play.py (export, video,
+the evaluation mode's fixed pushes) and evaluate.py (sit-to-stand only) on it."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 
 import sts_gym.envs  # noqa: F401
+from sts_gym.envs.base.humanoid import Humanoid, UnsupportedEvaluationOption
 from sts_gym.envs.g1.g1_stand import PushCurriculum
+from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
+from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.run_folders import get_load_path
 from sts_gym.utils.task_registry import task_registry
@@ -125,11 +131,100 @@ def test_the_servos_hold_standing_references_up_without_pushes_or_assist():
     assert (env.sim.xfrc_applied == 0).all()
 
 
-def test_train_two_iterations_on_the_cpu_writes_a_checkpoint(tmp_path):
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    logdir = tmp_path_factory.mktemp("stand_logs")
     args = train_script.parse_args(["--task=g1_stand", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2",
-                                    "--headless", "--logdir", str(tmp_path)])
+                                    "--headless", "--logdir", str(logdir)])
     train_script.train(args)
-    ckpt = Path(get_load_path(str(tmp_path / "g1_stand")))
+    return logdir
+
+
+def test_train_two_iterations_on_the_cpu_writes_a_checkpoint(trained):
+    ckpt = Path(get_load_path(str(trained / "g1_stand")))
     assert ckpt.is_file()
     state = torch.load(ckpt, weights_only=False)
     assert len(state["infos"]["env_state"]["push_curriculum"]["level"]) == 4
+
+
+def _play(trained: Path, out: Path, *extra: str) -> dict:
+    return play_script.play(play_script.parse_args(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained),
+                                                    "--device", "cpu", "--seconds", "0.1", "--out", str(out), *extra]))
+
+
+def test_play_exports_the_policy(trained, tmp_path, capsys, env):
+    result = _play(trained, tmp_path, "--no-video")
+    assert (tmp_path / "policy.pt").is_file() and (tmp_path / "policy.onnx").is_file()
+    jit = torch.jit.load(str(tmp_path / "policy.pt"))
+    width = env.policy_observations().shape[1]
+    assert jit(torch.zeros(1, width)).shape == (1, env.num_actions)
+    assert len(result["head_height"]) == 5 and "video" not in result
+    assert "[play] no pushes: head" in capsys.readouterr().out
+
+
+def test_play_records_video(trained, tmp_path, offscreen_gl):
+    result = _play(trained, tmp_path, "--push_force", "50")
+    assert Path(result["video"]).stat().st_size > 0
+
+
+def test_evaluation_mode_pushes_with_the_fixed_force_and_freezes_the_curriculum():
+    env = make_env(interval_s=(0.1, 0.1), duration_s=0.04)
+    env.push_curriculum.level.fill_(3)
+    env.set_evaluation_mode(push_force=70.0)
+    assert env.evaluation and not env.cfg.noise.add_noise
+    env.reset()
+    forces = []
+    with torch.inference_mode():
+        for _ in range(int(0.3 / env.dt)):
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+            forces.append(torch.linalg.vector_norm(env.sim.xfrc_applied[:, env.root_body, :2], dim=1))
+    acting = torch.stack(forces)
+    assert (acting > 0).any()
+    torch.testing.assert_close(acting[acting > 0], torch.full_like(acting[acting > 0], 70.0))
+    assert env.push_curriculum.level.tolist() == [3] * N
+    assert "70 N" in env.evaluation_label(0)
+
+
+def test_evaluation_mode_without_a_force_pushes_nothing():
+    env = make_env(interval_s=(0.1, 0.1), duration_s=0.04)
+    env.push_curriculum.level.fill_(5)
+    env.set_evaluation_mode()
+    env.reset()
+    with torch.inference_mode():
+        for _ in range(int(0.3 / env.dt)):
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+            assert (env.sim.xfrc_applied == 0).all()
+    assert env.evaluation_label(0) == "no pushes"
+
+
+def test_evaluation_options_of_another_task_are_a_clear_error(env):
+    with pytest.raises(UnsupportedEvaluationOption, match="lanes"):
+        Humanoid.set_evaluation_mode(env, lanes=torch.zeros(N, dtype=torch.long))
+    with pytest.raises(ValueError, match="push_force"):
+        env.set_evaluation_mode(push_force=-1.0)
+
+
+@pytest.mark.parametrize("task,flag,applies_to", [("g1_stand", ["--lane", "3"], "g1_sts"),
+                                                  ("g1_sts", ["--push_force", "50"], "g1_stand")])
+def test_play_rejects_a_flag_of_another_task_before_building_anything(tmp_path, task, flag, applies_to):
+    args = play_script.parse_args([f"--task={task}", "--load_run", "-1", "--logdir", str(tmp_path), "--device", "cpu",
+                                   "--no-video", *flag])
+    message = f"{flag[0]} does not apply to --task={task}.*{applies_to}"
+    with pytest.raises(UnsupportedEvaluationOption, match=message):
+        play_script.play(args)
+
+
+def test_play_script_names_a_flag_of_another_task_in_one_line(tmp_path):
+    r = subprocess.run([sys.executable, str(Path(play_script.__file__)), "--task=g1_stand", "--lane", "2",
+                        "--device", "cpu", "--no-video", "--logdir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("error: --lane does not apply to --task=g1_stand")
+
+
+def test_evaluate_says_it_is_sit_to_stand_only(trained, capsys):
+    with pytest.raises(SystemExit) as e:
+        evaluate_main(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu"])
+    assert e.value.code == 2
+    assert "sit-to-stand" in capsys.readouterr().err

@@ -29,6 +29,7 @@ from sts_gym.sim import BACKENDS as SIM_BACKENDS
 from sts_gym.sts.poses.generator import generate
 from sts_gym.sts.poses.library import PoseLibrary, read_library_file
 from sts_gym.utils.devices import resolve_device
+from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
 from sts_gym.utils.seeding import MAX_SEED, random_seed
 from sts_gym.utils.task_registry import task_registry
@@ -149,6 +150,21 @@ class EvalRequest:
             raise ValueError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
         self.device = resolve_device(self.device)
         self.overrides = list(self.overrides)
+
+
+class NotSitToStandError(UserError, ValueError):
+    """evaluate() was given a task without chair lanes (g1_stand)."""
+
+
+def check_sit_to_stand_task(task: str) -> None:
+    """The protocol places trials on chair lanes (`set_evaluation_mode(lanes=..., poses=...)`, G1Sts's): a task
+    whose env takes neither option (g1_stand) is one clear error, before anything is loaded or built."""
+    task_class = task_registry.get_task_class(task)
+    if not {"lanes", "poses"} <= set(getattr(task_class, "evaluation_options", ())):
+        raise NotSitToStandError(
+            f"evaluate.py runs the sit-to-stand protocol (chair lanes, seated starts) and task {task!r} "
+            f"({task_class.__name__}) has no chairs; roll it out with play.py --task={task} instead"
+        )
 
 
 def evaluation_cfgs(request: EvalRequest) -> tuple[Any, Any]:
@@ -381,6 +397,7 @@ def evaluate(
     import sts_gym.envs  # noqa: F401  (registers the tasks)
 
     started = time.perf_counter()
+    check_sit_to_stand_task(task)
     request = EvalRequest(
         checkpoint=Path(checkpoint), task=task, lanes=lanes, resets=resets, seat_heights=seat_heights,
         protocol=protocol or Protocol(), backend=backend, device=device, seed=seed, trace=trace,

@@ -1,4 +1,7 @@
-"""Evaluate a policy with the paper's protocol (Sec. 3, Table 3) and print a Table-3 row per lane.
+"""Evaluate a sit-to-stand policy with the paper's protocol (Sec. 3, Table 3) and print a Table-3 row per lane.
+
+Sit-to-stand tasks only (g1_sts and its variants: chair lanes, seated starts); roll out another task (g1_stand)
+with play.py.
 
     python sts_gym/scripts/evaluate.py --task=g1_sts                               # shipped policy, else latest run
     python sts_gym/scripts/evaluate.py --load_run <run> --checkpoint 3000 --figures
@@ -23,7 +26,8 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import add_protocol_args, check_protocol_args, default_resets, evaluate  # noqa: E402
+from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, check_sit_to_stand_task,  # noqa: E402
+                                    default_resets, evaluate)
 from sts_gym.eval.result import write_result  # noqa: E402
 from sts_gym.eval.trials import Protocol  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
@@ -69,6 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
     resets = args.resets or default_resets(args.device)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
     with exit_on_user_error():
+        check_sit_to_stand_task(args.task)
         if args.figures:
             require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
         ckpt = resolve_checkpoint(args, train_cfg)

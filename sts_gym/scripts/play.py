@@ -1,15 +1,19 @@
-"""Roll out a trained policy: exports it (TorchScript + ONNX) and writes an MP4 of the rollout.
+"""Roll out a trained policy of any task: exports it (TorchScript + ONNX) and writes an MP4 of the rollout.
 
     python sts_gym/scripts/play.py --task=g1_sts                    # the shipped policy (resources/policies/...)
     python sts_gym/scripts/play.py --task=g1_sts --load_run -1      # the latest run under logs/<experiment>/
     python sts_gym/scripts/play.py --task=g1_sts --load_run <run> --checkpoint 500 --lane 7 --seconds 8
+    python sts_gym/scripts/play.py --task=g1_stand --load_run -1 --push_force 100
 
-Force-free and deterministic (the policy's mean action), with beta_max from the checkpoint's curriculum state.
+Deterministic (the policy's mean action) in the task's evaluation mode (`Humanoid.set_evaluation_mode`: no
+observation noise; g1_sts: no assist force, beta_max from the checkpoint's curriculum state; g1_stand: no pushes
+unless --push_force). A task flag of another task (--lane for g1_stand) is an error.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
@@ -20,7 +24,7 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.envs.base.humanoid import NonFiniteWatch  # noqa: E402
+from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
@@ -31,7 +35,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_common_args(p)
     g = p.add_argument_group("play")
     g.add_argument("--seconds", type=float, default=8.0, help="rollout length (s)")
-    g.add_argument("--lane", type=int, default=None, help="chair lane of env 0 (default: random)")
+    g.add_argument("--lane", type=int, default=None, help="g1_sts: chair lane of env 0 (default: random)")
+    g.add_argument("--push_force", type=float, default=None,
+                   help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)")
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
     g.add_argument("--out", type=str, default=None,
                    help="folder for video and exports (default: <run>/exported; logs/play/<task>_shipped_policy for "
@@ -39,23 +45,53 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
+    if args.push_force is not None and not (math.isfinite(args.push_force) and args.push_force >= 0):
+        p.error(f"--push_force must be a force >= 0 (N), got {args.push_force}")
     return args
+
+
+# The task flags of play.py: flag -> the `set_evaluation_mode` option it sets (a task lists those it takes in
+# `evaluation_options`).
+TASK_FLAGS = {"lane": "lanes", "push_force": "push_force"}
+
+
+def check_task_flags(args: argparse.Namespace, task_class: type) -> None:
+    """A task flag the task's env does not take is one clear error, before anything is built."""
+    takes = getattr(task_class, "evaluation_options", ())
+    for flag, option in TASK_FLAGS.items():
+        if getattr(args, flag) is not None and option not in takes:
+            users = [t for t in task_registry.task_names
+                     if option in getattr(task_registry.get_task_class(t), "evaluation_options", ())]
+            raise UnsupportedEvaluationOption(f"--{flag} does not apply to --task={args.task} (it applies to: "
+                                              f"{', '.join(users) or 'no registered task'})")
+
+
+def evaluation_options(args: argparse.Namespace, env) -> dict:
+    """The `set_evaluation_mode` keyword options of the task flags given."""
+    options: dict = {}
+    if args.lane is not None:
+        if not 0 <= args.lane < env.num_lanes:
+            raise SystemExit(f"--lane must be in 0..{env.num_lanes - 1}, got {args.lane}")
+        options["lanes"] = torch.full((env.num_envs,), args.lane)
+    if args.push_force is not None:
+        options["push_force"] = args.push_force
+    return options
 
 
 def play(args: argparse.Namespace) -> dict:
     if not args.no_video:
         require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
+    check_task_flags(args, task_registry.get_task_class(args.task))
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[play] checkpoint: {ckpt}")
     env_cfg.env.num_envs = args.num_envs or 1
     env_cfg.noise.add_noise = False
     env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg)
-    if args.lane is not None and not 0 <= args.lane < env.num_lanes:
-        raise SystemExit(f"--lane must be in 0..{env.num_lanes - 1}, got {args.lane}")
+    options = evaluation_options(args, env)
     runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
     runner.load(str(ckpt), map_location=env.device)
-    env.set_evaluation_mode(lanes=None if args.lane is None else torch.full((env.num_envs,), args.lane))
+    env.set_evaluation_mode(**options)
 
     if args.out:
         out = Path(args.out)
@@ -81,15 +117,15 @@ def play(args: argparse.Namespace) -> dict:
             head.append(float(env.head_height[0]))
             if bool(dones[0]):
                 break
-    seat = float(env.seat_height[0])
-    print(f"[play] lane {int(env.lane[0])} (seat {seat:.3f} m): head {head[0]:.3f} -> {head[-1]:.3f} m "
+    label, seat = env.evaluation_label(0), env.video_seat(0)
+    print(f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m "
           f"over {len(head) * env.dt:.2f} s")
     result = {"checkpoint": str(ckpt), "exported": [str(p) for p in exported], "head_height": head}
     if not args.no_video:
         from sts_gym.utils.render import RolloutRenderer, write_video
 
-        r = RolloutRenderer(env.mj_model, env.seat_geom)
-        frames = [r.frame(q, seat) for q in qpos]
+        r = RolloutRenderer(env.mj_model, None if seat is None else seat[0])
+        frames = [r.frame(q, None if seat is None else seat[1]) for q in qpos]
         r.close()
         video = out / "rollout.mp4"
         write_video(str(video), frames, fps=int(round(1 / env.dt)))

@@ -76,9 +76,10 @@ def require_offscreen_gl(instead: str) -> str:
 
 
 class RolloutRenderer:
-    """Renders states of one world (qpos + seat height) from the scene's side camera into frames."""
+    """Renders states of one world (qpos + seat height) from the scene's side camera into frames; with no
+    `seat_geom` (a task without a seat), the scene as compiled."""
 
-    def __init__(self, mjm, seat_geom: int, width: int = 640, height: int = 360, camera: str = "side"):
+    def __init__(self, mjm, seat_geom: int | None, width: int = 640, height: int = 360, camera: str = "side"):
         import mujoco
 
         self._mujoco = mujoco
@@ -95,9 +96,12 @@ class RolloutRenderer:
                 "without --figures)"
             ) from e
 
-    def frame(self, qpos, seat_top: float):
+    def frame(self, qpos, seat_top: float | None = None):
         m, d = self.model, self.data
-        m.geom_pos[self.seat_geom, 2] = seat_top - m.geom_size[self.seat_geom, 2]
+        if self.seat_geom is not None:
+            if seat_top is None:
+                raise ValueError("RolloutRenderer.frame: a renderer with a seat_geom needs seat_top")
+            m.geom_pos[self.seat_geom, 2] = seat_top - m.geom_size[self.seat_geom, 2]
         d.qpos[:] = qpos
         self._mujoco.mj_forward(m, d)
         self.renderer.update_scene(d, camera=self.camera)

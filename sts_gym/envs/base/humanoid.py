@@ -13,6 +13,8 @@ reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so tra
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -61,10 +63,17 @@ class NonFiniteWatch:
         )
 
 
+class UnsupportedEvaluationOption(UserError, ValueError):
+    """An evaluation option (a play.py flag) the task does not take."""
+
+
 class Humanoid(BaseTask):
     # The stages a reward term may name (RewardTerm.stage). A task that declares more than "common" sets
     # `self.stage_gates`, (N, len(reward_stages)) 0/1 in this order, in its compute_derived.
     reward_stages: tuple[str, ...] = ("common",)
+    # The keyword options a task's `set_evaluation_mode` takes beyond the base's (none); play.py checks a task flag
+    # against them before it builds the env, so that a flag of another task is one clear error.
+    evaluation_options: tuple[str, ...] = ()
 
     def __init__(self, cfg, device: str, headless: bool = True):
         # Checked before the model is compiled, so that an unset robot field or a misnamed term, stage or
@@ -151,6 +160,29 @@ class Humanoid(BaseTask):
         self.head_prev = torch.zeros(n, device=dev)
         self.obs_noise_scale: torch.Tensor | None = None  # per policy entry, on the first observation
         self.step_observers: list = []  # callables(env) run every step after the rewards, before resets
+        self.evaluation = False  # set by set_evaluation_mode
+
+    # ------------------------------------------------------------------------------------------ evaluation
+    def set_evaluation_mode(self, **task_options: Any) -> None:
+        """Evaluation (play.py, evaluate.py): no observation noise, `self.evaluation` set.
+
+        A task extends it with its own keyword options, named in `evaluation_options` (G1Sts: no assist, beta_max as
+        loaded, fixed lanes; G1Stand: pushes of one fixed force or none); here any option is an error.
+        """
+        unknown = sorted(set(task_options) - set(self.evaluation_options))
+        if unknown:
+            raise UnsupportedEvaluationOption(f"{type(self).__name__} has no evaluation option {', '.join(unknown)} "
+                                              f"(it takes: {', '.join(self.evaluation_options) or 'none'})")
+        self.evaluation = True
+        self.cfg.noise.add_noise = False
+
+    def evaluation_label(self, i: int = 0) -> str:
+        """What a rollout's summary says of world i's evaluation set-up (G1Sts: its lane and seat); "" here."""
+        return ""
+
+    def video_seat(self, i: int = 0) -> tuple[int, float] | None:
+        """(geom id, top height in m) of a seat a video of world i places; None: the scene as compiled."""
+        return None
 
     # ------------------------------------------------------------------------------------------ state views
     @property

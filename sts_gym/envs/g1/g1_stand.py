@@ -53,6 +53,8 @@ class PushCurriculum:
 
 
 class G1Stand(Humanoid):
+    evaluation_options = ("push_force",)
+
     def __init__(self, cfg, device: str, headless: bool = True):
         super().__init__(cfg, device, headless)
         self._init_task()
@@ -95,10 +97,36 @@ class G1Stand(Humanoid):
         self.episode_max_push = torch.zeros(n, device=dev)  # the largest push of this episode, N
         self._survived_push_sum = torch.zeros((), device=dev)
         self._survived_count = torch.zeros((), device=dev)
+        self.eval_push_force: float | None = None  # set_evaluation_mode's fixed push magnitude (N)
 
     def _draw_intervals(self) -> torch.Tensor:
         lo, hi = self.push_interval
         return torch.randint(lo, hi + 1, (self.num_envs,), device=self.device)
+
+    # ------------------------------------------------------------------------------------------ evaluation
+    def set_evaluation_mode(self, push_force: float = 0.0) -> None:
+        """The base's (no observation noise), the push curriculum frozen and every push `push_force` N (0: no
+        pushes), at cfg.push's intervals and duration."""
+        if not (math.isfinite(push_force) and push_force >= 0):
+            raise ValueError(f"push_force must be a finite force >= 0 (N), got {push_force}")
+        if push_force > 0 and not self.cfg.push.enabled:
+            raise ValueError(f"push_force {push_force} N with cfg.push.enabled = False: enable pushes or pass 0")
+        super().set_evaluation_mode()
+        self.eval_push_force = float(push_force)
+
+    def evaluation_label(self, i: int = 0) -> str:
+        force = float(self.push_magnitude[i])
+        if force == 0 or not self.cfg.push.enabled:
+            return "no pushes"
+        lo, hi = self.cfg.push.interval_s
+        return f"pushes of {force:.0f} N for {self.cfg.push.duration_s:g} s every {lo:g}-{hi:g} s"
+
+    @property
+    def push_magnitude(self) -> torch.Tensor:
+        """(N,) the magnitude of each env's pushes (N): its curriculum level's, or evaluation's fixed force."""
+        if self.eval_push_force is None:
+            return self.push_curriculum.force
+        return torch.full((self.num_envs,), self.eval_push_force, device=self.device)
 
     # ------------------------------------------------------------------------------------------ resets
     def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -124,7 +152,7 @@ class G1Stand(Humanoid):
             return
         starting = (self.push_countdown <= 0) & (self.push_steps_left == 0)
         angle = 2 * math.pi * torch.rand(self.num_envs, device=self.device)
-        new = self.push_curriculum.force.unsqueeze(1) * torch.stack((torch.cos(angle), torch.sin(angle)), dim=1)
+        new = self.push_magnitude.unsqueeze(1) * torch.stack((torch.cos(angle), torch.sin(angle)), dim=1)
         self.push_force = torch.where(starting.unsqueeze(1), new, self.push_force)
         self.push_steps_left = torch.where(starting, self.push_duration, self.push_steps_left)
         self.push_countdown = torch.where(starting, self._draw_intervals(), self.push_countdown) - 1
@@ -155,7 +183,8 @@ class G1Stand(Humanoid):
     def update_curriculum(self) -> None:
         survived = self.time_out_buf & ~self.terminated_buf
         fell = self.terminated_buf & ~self.nonfinite_buf  # a diverged world says nothing about the push
-        self.push_curriculum.update(survived, fell)
+        if not self.evaluation:  # an evaluation pushes with one fixed force
+            self.push_curriculum.update(survived, fell)
         self._survived_push_sum += torch.where(survived, self.episode_max_push, 0.0).sum()
         self._survived_count += survived.sum()
 
@@ -170,7 +199,7 @@ class G1Stand(Humanoid):
                 self.com[:, :2] - self.support_centroid,
                 self.foot_corner_force / 100.0,
                 self.push_force * acting / 100.0,
-                self.push_curriculum.force.unsqueeze(1) / 100.0,
+                self.push_magnitude.unsqueeze(1) / 100.0,
             ),
             dim=1,
         )

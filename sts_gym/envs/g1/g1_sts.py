@@ -20,6 +20,7 @@ FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
 
 
 class G1Sts(Humanoid):
+    evaluation_options = ("lanes", "poses")
     # common: always; rising: rho < 0.8; rise_low: rho < 0.1; standing: rho >= 0.8; risen: rho >= 0.1
     reward_stages = ("common", "rising", "rise_low", "standing", "risen")
 
@@ -66,7 +67,6 @@ class G1Sts(Humanoid):
         self.q_ref = torch.zeros(n, self.num_actions, device=dev)
         self._init_assist_and_timeouts()
         self.forced_lanes: torch.Tensor | None = None
-        self.evaluation = False
 
     def _init_assist_and_timeouts(self) -> None:
         n, dev, dt = self.num_envs, self.device, self.dt
@@ -111,7 +111,8 @@ class G1Sts(Humanoid):
 
     # ------------------------------------------------------------------------------------------ resets
     def set_evaluation_mode(self, lanes: torch.Tensor | None = None, poses: PoseLibrary | None = None) -> None:
-        """The paper's evaluator: no assist force, no observation noise, beta_max as loaded, no seated time-out.
+        """The paper's evaluator: the base's (no observation noise), no assist force, beta_max as loaded, no seated
+        time-out.
 
         A trial that stays seated runs its whole time-out and counts as a failure, not as a fall: the seated
         time-out is a training device that ends hopeless episodes early.
@@ -122,17 +123,22 @@ class G1Sts(Humanoid):
         if poses is not None:
             self.poses = poses.to(self.device)
             self.num_lanes = len(self.poses.lane_heights)
-        self.evaluation = True
+        super().set_evaluation_mode()
         self.curriculum.freeze(f_max=0.0)
         self.seated_timeout_steps = None
         self.episode_limit.fill_(self.max_episode_length)
         self.beta_max.copy_(self.curriculum.beta_max)
-        self.cfg.noise.add_noise = False
         if lanes is not None:
             lanes = torch.as_tensor(lanes, dtype=torch.long, device=self.device)
             if lanes.shape != (self.num_envs,) or int(lanes.min()) < 0 or int(lanes.max()) >= self.num_lanes:
                 raise ValueError(f"lanes must be ({self.num_envs},) values in 0..{self.num_lanes - 1}")
         self.forced_lanes = lanes
+
+    def evaluation_label(self, i: int = 0) -> str:
+        return f"lane {int(self.lane[i])} (seat {float(self.seat_height[i]):.3f} m)"
+
+    def video_seat(self, i: int = 0) -> tuple[int, float] | None:
+        return self.seat_geom, float(self.seat_height[i])
 
     def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.forced_lanes is not None:
