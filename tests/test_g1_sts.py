@@ -9,6 +9,7 @@ import torch
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.g1.g1_sts_config import G1StsCfg
+from sts_gym.sim.ids import sensor_slice
 from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
@@ -97,7 +98,7 @@ def test_seat_load_counts_the_hip_links_a_pelvis_touch_sensor_misses():
     env.reset()
     env.sim.forward()
     env.compute_derived()
-    pelvis_touch = env.sim.sensordata[:, env.touch_idx[8]]
+    pelvis_touch = env.sim.sensordata[:, sensor_slice(env.mj_model, env.cfg.asset.pelvis_touch_sensor).start]
     assert (env.touch_force[:, 8] >= pelvis_touch - 1e-3).all()
     assert (env.touch_force[:, 8] > pelvis_touch + 20.0).any()
 

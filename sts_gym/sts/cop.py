@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "FOOT_CONTACT_FORCE",
     "centre_of_pressure",
     "support_hull",
     "support_hull_area_centroid",
@@ -17,6 +18,8 @@ __all__ = [
     "point_in_support_polygon",
     "capture_point",
 ]
+
+FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact (a support polygon vertex) above this
 
 
 def centre_of_pressure(forces: Tensor, points: Tensor, fallback: Tensor, eps: float = 1e-3) -> Tensor:

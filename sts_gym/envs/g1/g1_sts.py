@@ -10,13 +10,11 @@ import torch
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.sim.ids import geom_id, sensor_slice, site_id
-from sts_gym.sts.cop import centre_of_pressure, support_hull_centroid
+from sts_gym.sts.cop import FOOT_CONTACT_FORCE, centre_of_pressure, support_hull_centroid
 from sts_gym.sts.cop_warp import support_hull_centroid_warp
 from sts_gym.sts.curriculum import AssistCurriculum
 from sts_gym.sts.poses.library import PoseLibrary
 from sts_gym.utils import math as qmath
-
-FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact above this
 
 
 class G1Sts(Humanoid):
@@ -38,9 +36,10 @@ class G1Sts(Humanoid):
         self.seat_geom = geom_id(mjm, a.seat_geom)
         self.seat_half_height = float(mjm.geom_size[self.seat_geom, 2])
         self.seat_xy = torch.as_tensor(mjm.geom_pos[self.seat_geom, :2], dtype=torch.float32, device=dev)
-        touch = [*a.foot_touch_sensors, a.pelvis_touch_sensor]
-        self.touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in touch], device=dev)
-        self.touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in touch], device=dev)
+        self.foot_touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in a.foot_touch_sensors], device=dev)
+        self.foot_touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in a.foot_touch_sensors],
+                                             device=dev)
+        self.pelvis_touch_site = int(mjm.sensor_objid[mjm.sensor(a.pelvis_touch_sensor).id])
         self.seat_sensor = sensor_slice(mjm, a.seat_contact_sensor)
         if self.seat_sensor.stop - self.seat_sensor.start != 7:
             raise ValueError(f"sensor {a.seat_contact_sensor!r} must be a contact sensor with data=\"found force pos\""
@@ -211,9 +210,9 @@ class G1Sts(Humanoid):
         """Touch sensors, feet, COP and support hull (sensor data exist only after a physics step)."""
         sites = self.sim.site_xpos
         seat = self.sim.sensordata[:, self.seat_sensor]  # found, net force on the robot (3), its point (3)
-        seat_pos = torch.where(seat[:, :1] > 0, seat[:, 4:7], sites[:, self.touch_sites[8]])
-        self.touch_force = torch.cat((self.sim.sensordata[:, self.touch_idx[:8]], seat[:, 3:4].clamp(min=0.0)), 1)
-        self.touch_pos = torch.cat((sites[:, self.touch_sites[:8]], seat_pos.unsqueeze(1)), 1)
+        seat_pos = torch.where(seat[:, :1] > 0, seat[:, 4:7], sites[:, self.pelvis_touch_site])
+        self.touch_force = torch.cat((self.sim.sensordata[:, self.foot_touch_idx], seat[:, 3:4].clamp(min=0.0)), 1)
+        self.touch_pos = torch.cat((sites[:, self.foot_touch_sites], seat_pos.unsqueeze(1)), 1)
         feet = sites[:, self.foot_sites]  # (N, 2, 3)
         self.feet_mid = feet.mean(dim=1)
         self.foot_height = feet[:, :, 2]
