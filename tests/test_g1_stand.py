@@ -1,6 +1,6 @@
 """The g1_stand env on Warp's CPU device: stepping, resets at standing references, pushes, the push curriculum,
 the actuation holding a standing reference without assist, a 2-iteration training run, and play.py (export, video,
-the evaluation mode's fixed pushes) and evaluate.py (sit-to-stand only) on it."""
+the evaluation mode's fixed pushes, one force per env) and evaluate.py (sit-to-stand only) on it."""
 
 from __future__ import annotations
 
@@ -221,6 +221,35 @@ def test_play_script_names_a_flag_of_another_task_in_one_line(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: --lane does not apply to --task=g1_stand")
+
+
+def test_evaluation_mode_gives_every_env_its_own_force():
+    """A sequence of forces is cycled over the envs; every push of env i has env i's magnitude, and only its."""
+    env = make_env(interval_s=(0.1, 0.1), duration_s=0.04)
+    env.set_evaluation_mode(push_force=[0.0, 30.0, 60.0])  # 4 envs: 0, 30, 60, 0 N
+    torch.testing.assert_close(env.push_magnitude, torch.tensor([0.0, 30.0, 60.0, 0.0]))
+    env.reset()
+    forces = []
+    with torch.inference_mode():
+        for _ in range(int(0.3 / env.dt)):
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+            forces.append(torch.linalg.vector_norm(env.sim.xfrc_applied[:, env.root_body, :2], dim=1))
+    acting = torch.stack(forces)  # (T, N)
+    assert (acting[:, [0, 3]] == 0).all()
+    for i, force in ((1, 30.0), (2, 60.0)):
+        pushed = acting[:, i][acting[:, i] > 0]
+        assert pushed.numel() >= 2 * env.push_duration  # two pushes at least in 0.3 s
+        torch.testing.assert_close(pushed, torch.full_like(pushed, force))
+    assert "60 N" in env.evaluation_label(2) and env.evaluation_label(3) == "no pushes"
+
+    env.set_evaluation_mode(push_force=torch.tensor([5.0, 6.0, 7.0, 8.0]))  # one per env
+    assert env.push_magnitude.tolist() == [5.0, 6.0, 7.0, 8.0]
+    env.set_evaluation_mode(push_force=40)  # play.py's scalar form
+    assert env.push_magnitude.tolist() == [40.0] * N
+    for bad, message in (([10.0, -5.0], r"got \[-5.0\]"), ([], "shape"), ([[1.0], [2.0]], "1-D"),
+                         ([1.0, float("nan")], "finite")):
+        with pytest.raises(ValueError, match=message):
+            env.set_evaluation_mode(push_force=bad)
 
 
 def test_evaluate_says_it_is_sit_to_stand_only(trained, capsys):

@@ -8,6 +8,7 @@ level, which goes one up after an episode survived and one down after a fall (`P
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -96,22 +97,31 @@ class G1Stand(Humanoid):
         self.episode_max_push = torch.zeros(n, device=dev)  # the largest push of this episode, N
         self._survived_push_sum = torch.zeros((), device=dev)
         self._survived_count = torch.zeros((), device=dev)
-        self.eval_push_force: float | None = None  # set_evaluation_mode's fixed push magnitude (N)
+        self.eval_push_force: torch.Tensor | None = None  # (N,) set_evaluation_mode's fixed push magnitudes (N)
 
     def _draw_intervals(self) -> torch.Tensor:
         lo, hi = self.push_interval
         return torch.randint(lo, hi + 1, (self.num_envs,), device=self.device)
 
     # ------------------------------------------------------------------------------------------ evaluation
-    def set_evaluation_mode(self, push_force: float = 0.0) -> None:
-        """The base's (no observation noise), the push curriculum frozen and every push `push_force` N (0: no
-        pushes), at cfg.push's intervals and duration."""
-        if not (math.isfinite(push_force) and push_force >= 0):
-            raise ValueError(f"push_force must be a finite force >= 0 (N), got {push_force}")
-        if push_force > 0 and not self.cfg.push.enabled:
-            raise ValueError(f"push_force {push_force} N with cfg.push.enabled = False: enable pushes or pass 0")
+    def set_evaluation_mode(self, push_force: float | Sequence[float] | torch.Tensor = 0.0) -> None:
+        """The base's (no observation noise), the push curriculum frozen and pushes of a fixed magnitude (N) at
+        cfg.push's intervals and duration: `push_force` one force for every env (0: no pushes), or a 1-D sequence
+        of forces cycled over the envs (env i gets push_force[i % len]; num_envs of them: one per env)."""
+        force = torch.as_tensor(push_force, dtype=torch.float32, device=self.device)
+        if force.dim() > 1 or force.numel() == 0:
+            raise ValueError(f"push_force must be a force or a 1-D sequence of forces (N), got shape "
+                             f"{tuple(force.shape)}")
+        force = force.reshape(-1)
+        bad = ~(torch.isfinite(force) & (force >= 0))
+        if bool(bad.any()):
+            shown = push_force if force.numel() == 1 else force[bad].tolist()
+            raise ValueError(f"push_force must be a finite force >= 0 (N), got {shown}")
+        if bool((force > 0).any()) and not self.cfg.push.enabled:
+            raise ValueError(f"push_force {force.max().item():g} N with cfg.push.enabled = False: enable pushes or "
+                             f"pass 0")
         super().set_evaluation_mode()
-        self.eval_push_force = float(push_force)
+        self.eval_push_force = force[torch.arange(self.num_envs, device=self.device) % force.numel()]
 
     def evaluation_label(self, i: int = 0) -> str:
         force = float(self.push_magnitude[i])
@@ -125,7 +135,7 @@ class G1Stand(Humanoid):
         """(N,) the magnitude of each env's pushes (N): its curriculum level's, or evaluation's fixed force."""
         if self.eval_push_force is None:
             return self.push_curriculum.force
-        return torch.full((self.num_envs,), self.eval_push_force, device=self.device)
+        return self.eval_push_force
 
     # ------------------------------------------------------------------------------------------ resets
     def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -182,7 +192,7 @@ class G1Stand(Humanoid):
     def update_curriculum(self) -> None:
         survived = self.time_out_buf & ~self.terminated_buf
         fell = self.terminated_buf & ~self.nonfinite_buf  # a diverged world says nothing about the push
-        if not self.evaluation:  # an evaluation pushes with one fixed force
+        if not self.evaluation:  # an evaluation pushes with fixed forces
             self.push_curriculum.update(survived, fell)
         self._survived_push_sum += torch.where(survived, self.episode_max_push, 0.0).sum()
         self._survived_count += survived.sum()
