@@ -7,6 +7,9 @@
 4. `place_trials`, `run_timed_trials`: a fixed seated pose per trial, then the batched rollout of
    `sts_gym.eval.trials` (which defines the per-trial figures).
 5. `make_report`: the `EvalResult` (`sts_gym.eval.result`), which `write_result` writes as evaluation.json/.md.
+
+`RolloutRequest`, `rollout_cfgs`, `build_rollout_env` and `load_checkpoint` are the protocol-free part of steps
+1-3, which the push sweep (`sts_gym.eval.push_sweep`) shares.
 """
 
 from __future__ import annotations
@@ -109,22 +112,16 @@ TRACE_MODES = ("none", "lanes", "all")
 
 
 @dataclass
-class EvalRequest:
-    """`evaluate`'s arguments, checked on construction; `device` becomes a concrete device and a `seed` of -1 a
-    drawn one (one seed for the env, the pose draw and the generator)."""
+class RolloutRequest:
+    """What every evaluation rollout of a checkpoint takes (the sit-to-stand protocol's, the push sweep's), checked
+    on construction; `device` becomes a concrete device and a `seed` of -1 a drawn one."""
 
     checkpoint: Path
     task: str = "g1_sts"
-    lanes: int | None = None
     resets: int = 50
-    seat_heights: list[float] | None = None
-    protocol: Protocol = field(default_factory=Protocol)
     backend: str = "warp"
     device: str | None = None
     seed: int = 1
-    trace: str = "none"
-    generator_workers: int = 2
-    early_exit: bool = True
     overrides: list[str] = field(default_factory=list)
     progress: bool | None = None
 
@@ -133,11 +130,30 @@ class EvalRequest:
             raise ValueError(f"resets must be >= 1, got {self.resets}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {self.backend!r}")
-        if self.trace not in TRACE_MODES:
-            raise ValueError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
         self.checkpoint = Path(self.checkpoint)
         if not self.checkpoint.is_file():
             raise FileNotFoundError(f"checkpoint not found: {self.checkpoint}")
+        self.seed = random_seed() if self.seed == -1 else int(self.seed)
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
+        self.device = resolve_device(self.device)
+        self.overrides = list(self.overrides)
+
+
+@dataclass
+class EvalRequest(RolloutRequest):
+    """`evaluate`'s arguments, checked on construction (one seed for the env, the pose draw and the generator)."""
+
+    lanes: int | None = None
+    seat_heights: list[float] | None = None
+    protocol: Protocol = field(default_factory=Protocol)
+    trace: str = "none"
+    generator_workers: int = 2
+    early_exit: bool = True
+
+    def __post_init__(self) -> None:
+        if self.trace not in TRACE_MODES:
+            raise ValueError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
         if self.seat_heights is not None:
             if self.lanes is not None and self.lanes != len(self.seat_heights):
                 raise ValueError(
@@ -145,11 +161,7 @@ class EvalRequest:
                 )
             if not self.seat_heights:
                 raise ValueError("seat_heights is empty")
-        self.seed = random_seed() if self.seed == -1 else int(self.seed)
-        if not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
-        self.device = resolve_device(self.device)
-        self.overrides = list(self.overrides)
+        super().__post_init__()
 
 
 class NotSitToStandError(UserError, ValueError):
@@ -167,13 +179,19 @@ def check_sit_to_stand_task(task: str) -> None:
         )
 
 
-def evaluation_cfgs(request: EvalRequest) -> tuple[Any, Any]:
-    """The task's `(env_cfg, train_cfg)` set for the protocol: the `--set` overrides, the backend, no observation
-    noise, episodes of `protocol.steps` control steps (`build_eval_env` sets the batch size)."""
+def rollout_cfgs(request: RolloutRequest) -> tuple[Any, Any]:
+    """The task's `(env_cfg, train_cfg)` for an evaluation rollout: the `--set` overrides, the backend, no
+    observation noise (the caller sets the episode length, `build_rollout_env` the batch size)."""
     env_cfg, train_cfg = task_registry.get_cfgs(request.task)
     apply_overrides(env_cfg, train_cfg, request.overrides)
     env_cfg.sim.backend = request.backend
     env_cfg.noise.add_noise = False
+    return env_cfg, train_cfg
+
+
+def evaluation_cfgs(request: EvalRequest) -> tuple[Any, Any]:
+    """`rollout_cfgs` with episodes of `protocol.steps` control steps."""
+    env_cfg, train_cfg = rollout_cfgs(request)
     env_cfg.env.episode_length_s = request.protocol.steps * env_cfg.sim.dt * env_cfg.sim.substeps
     return env_cfg, train_cfg
 
@@ -208,11 +226,16 @@ def _library_lanes(path: Path) -> int:
     return len(read_library_file(path)[1]["lane_heights"])
 
 
-def build_eval_env(request: EvalRequest, env_cfg: Any, num_lanes: int) -> Any:
-    """The task's env with one world per trial (`num_lanes` x `resets`), headless, seeded with the request's seed."""
-    env_cfg.env.num_envs = num_lanes * request.resets
+def build_rollout_env(request: RolloutRequest, env_cfg: Any, num_envs: int) -> Any:
+    """The task's env with `num_envs` worlds (one per trial), headless, seeded with the request's seed."""
+    env_cfg.env.num_envs = num_envs
     env_cfg.seed = request.seed
     return task_registry.build_env(request.task, env_cfg, request.device, headless=True)
+
+
+def build_eval_env(request: EvalRequest, env_cfg: Any, num_lanes: int) -> Any:
+    """`build_rollout_env` with one world per trial: `num_lanes` x `resets`."""
+    return build_rollout_env(request, env_cfg, num_lanes * request.resets)
 
 
 @dataclass
@@ -226,18 +249,25 @@ class LoadedPolicy:
     curriculum_state_in_checkpoint: bool
 
 
-def load_policy(env: Any, train_cfg: Any, checkpoint: Path) -> LoadedPolicy:
-    """Load `checkpoint` into a runner over `env`; its curriculum state (when saved) sets the env's beta_max."""
-    from sts_gym.utils.runner import ENV_STATE_KEY  # imports rsl-rl
-
+def load_checkpoint(env: Any, train_cfg: Any, checkpoint: Path) -> tuple[Callable[[Any], Tensor], int, dict]:
+    """Load `checkpoint` into a runner over `env` (the env's saved state too, when the checkpoint holds it):
+    the policy's mean action (observations -> actions), the checkpoint's iteration and the saved infos."""
     runner = task_registry.build_runner(env, train_cfg)
     infos = runner.load(str(checkpoint), map_location=env.device) or {}
-    beta_max, f_max_saved = env.curriculum.eval_beta_max(), float(env.curriculum.f_max.mean())
+    iteration = int(getattr(runner, "current_learning_iteration", -1))
+    return runner.get_inference_policy(env.device), iteration, infos
+
+
+def load_policy(env: Any, train_cfg: Any, checkpoint: Path) -> LoadedPolicy:
+    """`load_checkpoint`; its curriculum state (when saved) sets the env's beta_max."""
+    from sts_gym.utils.runner import ENV_STATE_KEY  # imports rsl-rl
+
+    act, iteration, infos = load_checkpoint(env, train_cfg, checkpoint)
     return LoadedPolicy(
-        act=runner.get_inference_policy(env.device),
-        iteration=int(getattr(runner, "current_learning_iteration", -1)),
-        beta_max=beta_max,
-        f_max_in_checkpoint=f_max_saved,
+        act=act,
+        iteration=iteration,
+        beta_max=env.curriculum.eval_beta_max(),
+        f_max_in_checkpoint=float(env.curriculum.f_max.mean()),
         curriculum_state_in_checkpoint=ENV_STATE_KEY in infos,
     )
 
@@ -271,13 +301,18 @@ def run_timed_trials(env: Any, policy: LoadedPolicy, request: EvalRequest,
     t = time.perf_counter()
     acc = run_trials(env, policy.act, request.protocol, layout.trace_envs,
                      early_exit_interval=50 if request.early_exit else 0, progress=request.progress)
-    if _on_cuda(env):
+    if on_cuda(env):
         torch.cuda.synchronize()
     return acc, time.perf_counter() - t
 
 
-def _on_cuda(env: Any) -> bool:
+def on_cuda(env: Any) -> bool:
     return str(env.device).startswith("cuda")
+
+
+def device_name(env: Any) -> str:
+    """The env's GPU model, or "cpu"."""
+    return torch.cuda.get_device_name(env.device) if on_cuda(env) else "cpu"
 
 
 @dataclass
@@ -329,7 +364,7 @@ def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, 
         "checkpoint": str(request.checkpoint),
         "checkpoint_iteration": policy.iteration,
         "device": str(env.device),
-        "device_name": torch.cuda.get_device_name(env.device) if _on_cuda(env) else "cpu",
+        "device_name": device_name(env),
         "backend": request.backend,
         "seed": int(env.cfg.seed),
         "protocol": {
@@ -452,10 +487,10 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             parser.error(f"--seat-heights must be positive seat tops in metres, got {bad}")
 
 
-def default_resets(device: str | None) -> int:
-    """The paper's 50 trials per lane on CUDA, 2 on CPU (where a 2000-step rollout is slow)."""
+def default_resets(device: str | None, cpu: int = 2) -> int:
+    """The paper's 50 trials per lane on CUDA, `cpu` (2) on CPU (where a 2000-step rollout is slow)."""
     try:
         dev = resolve_device(device)
     except ValueError:
         dev = "cpu"
-    return 50 if dev.startswith("cuda") else 2
+    return 50 if dev.startswith("cuda") else cpu

@@ -1,4 +1,5 @@
-"""What one evaluation produced (`EvalResult`) and its files: `<stem>.json` (schema `SCHEMA`) and `<stem>.md`."""
+"""What one evaluation produced (`EvalResult`) and its files: `<stem>.json` (schema `SCHEMA`) and `<stem>.md`
+(`write_report` writes any report's two files)."""
 
 from __future__ import annotations
 
@@ -88,9 +89,14 @@ def write_result(
     result: EvalResult, out_dir: str | Path, name: str = "Full", stem: str = "evaluation"
 ) -> tuple[Path, Path]:
     """`<out>/<stem>.json` and `<out>/<stem>.md`."""
+    return write_report(result.to_json(name), result.markdown(name), out_dir, stem)
+
+
+def write_report(data: dict, markdown: str, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
+    """`<out>/<stem>.json` (strict JSON: NaN/inf written as null) and `<out>/<stem>.md`."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / f"{stem}.json", out / f"{stem}.md"
-    js.write_text(json.dumps(result.to_json(name), indent=2, allow_nan=False))
-    md.write_text(result.markdown(name) + "\n")
+    js.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False))
+    md.write_text(markdown + "\n")
     return js, md

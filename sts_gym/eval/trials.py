@@ -18,12 +18,13 @@ the device as running sums, with the conventions of `sts_gym.eval.metrics` (whic
 
 The quantities of the step where a trial ends are read by a step observer (`env.step_observers`) that runs after
 termination and rewards but before the env resets that trial, so they are the trial's own, not the next
-episode's.
+episode's. `roll_out` is that loop for any such recorder (the push sweep's `PushTrials` too).
 """
 
 from __future__ import annotations
 
 import math
+import typing
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -150,30 +151,48 @@ class TrialAccumulator:
         return {k: torch.stack(v) for k, v in self.trace.items() if v}
 
 
-def run_trials(env: Any, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
-               early_exit_interval: int = 50, progress: bool | None = None) -> TrialAccumulator:
-    """Reset every env and roll `policy` for `protocol.steps` steps (earlier if every trial has fallen).
+class StepRecorder(typing.Protocol):
+    """What `roll_out` feeds every control step: `record(env)` (post-physics, pre-reset) and whether every
+    trial has ended."""
+
+    def record(self, env: Any) -> None: ...
+
+    @property
+    def all_finished(self) -> Tensor: ...
+
+
+def roll_out(env: Any, policy: Callable, steps: int, make_recorder: Callable[[Any], StepRecorder],
+             early_exit_interval: int = 50, progress: bool | None = None) -> StepRecorder:
+    """Reset every env, build `make_recorder(env)` on the reset state and roll `policy` for `steps` steps with it
+    observing each one (earlier, checked every `early_exit_interval` steps, once every trial has ended).
 
     Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf. `progress`: a bar of
     the steps done (None: only when stdout is a terminal).
     """
     with torch.no_grad():
         obs = env.reset()
-        acc = TrialAccumulator(env, protocol, trace_envs)
+        recorder = make_recorder(env)
         watch = NonFiniteWatch(env)
-        env.step_observers.append(acc.record)
-        bar = progress_bar(total=protocol.steps, desc="evaluation", unit="step", show=progress)
+        env.step_observers.append(recorder.record)
+        bar = progress_bar(total=steps, desc="evaluation", unit="step", show=progress)
         try:
-            for t in range(protocol.steps):
+            for t in range(steps):
                 obs, _, _, _ = env.step(policy(obs))
                 watch.record(env)
                 bar.update()
                 if early_exit_interval and (t + 1) % early_exit_interval == 0:
                     watch.check()
-                    if bool(acc.all_finished):
+                    if bool(recorder.all_finished):
                         break
         finally:
             bar.close()
-            env.step_observers.remove(acc.record)
+            env.step_observers.remove(recorder.record)
         watch.check()
-    return acc
+    return recorder
+
+
+def run_trials(env: Any, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
+               early_exit_interval: int = 50, progress: bool | None = None) -> TrialAccumulator:
+    """`roll_out` of the protocol: `protocol.steps` steps recorded by a `TrialAccumulator`."""
+    return roll_out(env, policy, protocol.steps, lambda e: TrialAccumulator(e, protocol, trace_envs),
+                    early_exit_interval, progress)
