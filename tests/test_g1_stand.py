@@ -1,9 +1,10 @@
 """The g1_stand env on Warp's CPU device: stepping, resets at standing references, pushes, the push curriculum,
 the actuation holding a standing reference without assist, a 2-iteration training run, and play.py (export, video,
-the evaluation mode's fixed pushes, one force per env) and evaluate.py (sit-to-stand only) on it."""
+the evaluation mode's fixed pushes, one force per env) and evaluate.py's push sweep on it."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ import torch
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid, UnsupportedEvaluationOption
 from sts_gym.envs.g1.g1_stand import PushCurriculum
+from sts_gym.eval.push_sweep import SCHEMA as PUSH_SCHEMA
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
@@ -252,8 +254,47 @@ def test_evaluation_mode_gives_every_env_its_own_force():
             env.set_evaluation_mode(push_force=bad)
 
 
-def test_evaluate_says_it_is_sit_to_stand_only(trained, capsys):
+def _sweep(trained: Path, out: Path, *extra: str) -> dict:
+    """Two forces x 1 trial for 0.3 s, a push every 0.1 s (so that pushes come within it)."""
+    return evaluate_main(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu",
+                          "--forces", "0", "200", "--resets", "1", "--seconds", "0.3", "--out", str(out),
+                          "--set", "push.interval_s=(0.1, 0.1)", "--set", "push.duration_s=0.04", *extra])
+
+
+@pytest.mark.parametrize("backend", ["warp", "mujoco"])
+def test_evaluate_sweeps_pushes_and_writes_the_table(trained, tmp_path, backend):
+    data = _sweep(trained, tmp_path, "--backend", backend)
+    stem = "evaluation_push" if backend == "warp" else "evaluation_push_mujoco"
+    assert data["files"]["json"] == str(tmp_path / f"{stem}.json")
+    assert data["schema"] == PUSH_SCHEMA and data["task"] == "g1_stand" and data["backend"] == backend
+    proto = data["protocol"]
+    assert proto["forces_N"] == [0.0, 200.0] and proto["resets_per_force"] == 1 and proto["num_trials"] == 2
+    assert proto["steps"] == 15 and proto["seconds"] == pytest.approx(0.3) and proto["observation_noise"] is False
+    assert proto["deterministic_policy"] is True and proto["beta_max"] == pytest.approx(0.6)
+    trials = data["trials"]
+    assert trials["force_N"] == [0.0, 200.0]
+    assert trials["pushes"][0] == 0 and trials["pushes"][1] >= 1  # 0 N pushes nothing
+    for survived, fall, steps, tilt in zip(trials["survived"], trials["fall_time_s"], trials["steps"],
+                                           trials["max_tilt_rad"]):
+        assert 1 <= steps <= 15 and 0 < tilt < 3.2
+        assert steps == 15 if survived else fall == pytest.approx(steps * 0.02)
+        assert (fall is None) == survived
+    rows = data["summary"]["forces"]
+    assert [r["force_N"] for r in rows] == [0.0, 200.0] and [r["trials"] for r in rows] == [1, 1]
+    for row, survived in zip(rows, trials["survived"]):
+        assert row["survival_pct"] == 100.0 * survived and row["survived"] == int(survived)
+    overall = data["summary"]["overall"]
+    assert {"max_force_survived_90", "max_force_survived_50", "survival_pct", "trials"} <= set(overall)
+    md = (tmp_path / f"{stem}.md").read_text()
+    assert md.startswith("| Force (N) | Trials | Survived (%) | Mean fall time (s) |") and "| 200 | 1 |" in md
+    json.loads((tmp_path / f"{stem}.json").read_text())  # strict JSON (NaN written as null)
+
+
+def test_evaluate_rejects_sit_to_stand_flags_for_g1_stand(trained, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        evaluate_main(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu"])
+        _sweep(trained, tmp_path, "--lanes", "2", "--figures")
     assert e.value.code == 2
-    assert "sit-to-stand" in capsys.readouterr().err
+    line = capsys.readouterr().err.strip()
+    assert line == ("error: --lanes, --figures do not apply to --task=g1_stand, whose evaluation is the push sweep: "
+                    "they are the sit-to-stand protocol's")
+    assert not tmp_path.joinpath("evaluation_push.json").exists()

@@ -1,5 +1,5 @@
 """The push sweep's pieces without a simulator: the per-trial bookkeeping on a scripted env, the per-force summary,
-max_force_survived and the request's checks."""
+max_force_survived, the request's checks, and evaluate.py's clear errors for flags and tasks it cannot sweep."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ import pytest
 import torch
 
 import sts_gym.envs  # noqa: F401
+from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.eval.push_sweep import (DEFAULT_FORCES, PushSweepError, PushSweepRequest, PushSweepResult, PushTrials,
                                      check_forces, max_force_survived, summarise)
+from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.utils.task_registry import task_registry
 
 
 def _scripted_env(n: int, dt: float = 0.02) -> SimpleNamespace:
@@ -112,6 +115,47 @@ def test_the_request_checks_forces_and_seconds(tmp_path):
         with pytest.raises((ValueError, FileNotFoundError), match=message):
             PushSweepRequest(**{"checkpoint": ckpt, "device": "cpu", **bad})
     assert check_forces((0, 1.5)) == [0.0, 1.5]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--task=g1_stand", "--forces", "0", "-50"],
+     "error: push forces (--forces) must be finite and >= 0 N, got [-50.0]"),
+    (["--task=g1_stand", "--forces", "100", "50"], "error: push forces (--forces) must be strictly increasing"),
+    (["--task=g1_stand", "--forces"], "error: the push sweep needs at least one force"),
+    (["--task=g1_stand", "--seconds", "-1"], "error: seconds (--seconds) must be a finite duration > 0"),
+    (["--task=g1_stand", "--steps", "100"], "error: --steps does not apply to --task=g1_stand"),
+    (["--task=g1_stand", "--seat-heights", "0.4"], "error: --seat-heights does not apply to --task=g1_stand"),
+    (["--task=g1_stand", "--name", "x", "--no-video"], "error: --no-video, --name do not apply to --task=g1_stand"),
+    (["--task=g1_sts", "--forces", "0", "50"], "error: --forces does not apply to --task=g1_sts, whose evaluation is "
+                                               "the sit-to-stand protocol: it is the push sweep's"),
+    (["--task=g1_sts", "--seconds", "5"], "error: --seconds does not apply to --task=g1_sts"),
+])
+def test_evaluate_names_a_bad_flag_in_one_line_before_loading_anything(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as e:
+        evaluate_main([*argv, "--device", "cpu", "--logdir", str(tmp_path), "--load_run", "-1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(message)
+
+
+class _Plain(Humanoid):
+    """A task with neither chairs nor pushes (its class is all evaluate.py looks at)."""
+
+
+def test_evaluate_rejects_a_task_with_neither_chairs_nor_pushes(tmp_path, capsys):
+    cfg, train = task_registry.get_cfgs("g1_stand")
+    task_registry.register("plain_test_task", _Plain, cfg, train)
+    try:
+        with pytest.raises(SystemExit) as e:
+            evaluate_main(["--task=plain_test_task", "--device", "cpu", "--logdir", str(tmp_path)])
+    finally:
+        for table in (task_registry.task_classes, task_registry.env_cfgs, task_registry.train_cfgs):
+            table.pop("plain_test_task")
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("error: evaluate.py has no protocol for task 'plain_test_task' (_Plain): it runs the sit-to-stand "
+                   "protocol (chair lanes) or the push sweep (fixed-force pushes); roll it out with play.py "
+                   "--task=plain_test_task instead")
 
 
 def test_the_push_sweep_api_rejects_a_task_without_pushes(tmp_path):

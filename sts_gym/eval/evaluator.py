@@ -459,8 +459,10 @@ def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     """The evaluation flags (on top of cli.add_common_args)."""
     g = parser.add_argument_group("evaluation protocol")
     g.add_argument("--lanes", type=int, default=None, help="evaluate lanes 0..N-1 of the pose library (default: all 8)")
-    g.add_argument("--resets", type=int, default=None, help="trials per lane (default: 50 on CUDA, 2 on CPU)")
-    g.add_argument("--steps", type=int, default=Protocol.steps, help="episode length in control steps (default 2000)")
+    g.add_argument("--resets", type=int, default=None,
+                   help="trials per lane (default: 50 on CUDA, 2 on CPU); of a push sweep, per force (50; 4 on CPU)")
+    g.add_argument("--steps", type=int, default=None,
+                   help=f"episode length in control steps (default {Protocol.steps})")
     g.add_argument("--seat-heights", dest="seat_heights", type=float, nargs="+", default=None,
                    help="evaluate these seat tops (m), one lane each, seated starts drawn by the IK generator")
     g.add_argument("--backend", choices=BACKENDS, default="warp",
@@ -477,7 +479,7 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         parser.error(f"--lanes must be >= 1, got {args.lanes}")
     if args.resets is not None and args.resets < 1:
         parser.error(f"--resets must be >= 1, got {args.resets}")
-    if args.steps < 1:
+    if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
     if args.seat_heights is not None:
         if args.lanes is not None and args.lanes != len(args.seat_heights):
@@ -485,6 +487,11 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         bad = [h for h in args.seat_heights if not (math.isfinite(h) and h > 0)]
         if bad:
             parser.error(f"--seat-heights must be positive seat tops in metres, got {bad}")
+
+
+def protocol_from_args(args: argparse.Namespace) -> Protocol:
+    """The protocol of the flags: `--steps` (default: the paper's)."""
+    return Protocol() if args.steps is None else Protocol(steps=args.steps)
 
 
 def default_resets(device: str | None, cpu: int = 2) -> int:

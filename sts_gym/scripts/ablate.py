@@ -21,8 +21,8 @@ from pathlib import Path
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import add_protocol_args, check_protocol_args, default_resets, evaluate
-from sts_gym.eval.trials import Protocol
+from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, default_resets, evaluate,
+                                    protocol_from_args)
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs
 from sts_gym.utils.task_registry import task_registry
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> dict:
         label, removed = VARIANTS[v]
         print(f"[ablate] evaluating {v}: {ckpt}", flush=True)
         res = evaluate(ckpt, task=args.task, lanes=args.lanes, resets=resets, seat_heights=args.seat_heights,
-                       protocol=Protocol(steps=args.steps), backend=args.backend, device=args.device, seed=seed,
+                       protocol=protocol_from_args(args), backend=args.backend, device=args.device, seed=seed,
                        progress=False if args.no_progress else None)
         results[v] = {"run": str(runs[v]), "removed_component": removed, **res.to_json(label)}
         rows[label if v == "full" else f"{label} (no {removed})"] = res.overall

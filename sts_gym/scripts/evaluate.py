@@ -1,17 +1,27 @@
-"""Evaluate a sit-to-stand policy with the paper's protocol (Sec. 3, Table 3) and print a Table-3 row per lane.
-
-Sit-to-stand tasks only (g1_sts and its variants: chair lanes, seated starts); roll out another task (g1_stand)
-with play.py.
+"""Evaluate a policy with its task's protocol: the paper's sit-to-stand protocol (Sec. 3, Table 3) for a task with
+chair lanes (g1_sts and its variants), the push sweep for a task with fixed-force pushes (g1_stand).
 
     python sts_gym/scripts/evaluate.py --task=g1_sts                               # shipped policy, else latest run
     python sts_gym/scripts/evaluate.py --load_run <run> --checkpoint 3000 --figures
     python sts_gym/scripts/evaluate.py --load_run -1 --seat-heights 0.31 0.42      # unseen chairs (IK generator)
     python sts_gym/scripts/evaluate.py --load_run -1 --backend mujoco              # MuJoCo's C simulator
+    python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1               # the push sweep
+    python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1 --forces 0 50 100 150 --resets 20
 
-Default protocol: 8 lanes x 50 resets (2 per lane on CPU) as one batch, 2000 steps, the policy's mean action, no
+Sit-to-stand: 8 lanes x 50 resets (2 per lane on CPU) as one batch, 2000 steps, the policy's mean action, no
 assist force, no observation noise, beta_max from the checkpoint. Writes <out>/evaluation.json (per-lane and
 overall figures, every trial, timings) and <out>/evaluation.md; --figures adds pitch_joints.png, cop_locus.png,
 stop_motion.png and rollout.mp4 of a representative trial.
+
+Push sweep (sts_gym.eval.push_sweep): the forces of --forces (default 0, 25, ..., 300 N) x --resets trials (50 per
+force on CUDA, 4 on CPU) as one batch, each env pushed with its own fixed force at the task's push intervals, the
+policy's mean action, no observation noise, --seconds (default: the task's 10 s episode). Writes
+<out>/evaluation_push.json (per force: trials, survival %, mean time to fall; max_force_survived_90 and _50; every
+trial: force, survived, fall time, pushes, max tilt) and <out>/evaluation_push.md (the table).
+
+Either protocol's own flags given to the other's task (--lanes, --steps, --seat-heights, --figures, --no-video,
+--name; --forces, --seconds) are one line `error: ...`; a task with neither chairs nor pushes too. --backend mujoco
+suffixes the files' names with _mujoco.
 """
 
 from __future__ import annotations
@@ -26,11 +36,13 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, check_sit_to_stand_task,  # noqa: E402
-                                    default_resets, evaluate)
-from sts_gym.eval.result import write_result  # noqa: E402
-from sts_gym.eval.trials import Protocol  # noqa: E402
+from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, default_resets, evaluate,  # noqa: E402
+                                    protocol_from_args)
+from sts_gym.eval.push_sweep import (DEFAULT_CPU_RESETS, DEFAULT_FORCES, PUSH_OPTION, check_forces,  # noqa: E402
+                                     check_seconds, push_sweep)
+from sts_gym.eval.result import write_report, write_result  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
+from sts_gym.utils.errors import UserError  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
@@ -42,7 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("outputs")
     g.add_argument("--figures", action="store_true", help="also write the paper's figures of one rollout")
     g.add_argument("--no-video", dest="no_video", action="store_true", help="with --figures: skip the MP4")
-    g.add_argument("--name", type=str, default="Full", help="row name in the table (default: Full)")
+    g.add_argument("--name", type=str, default=None, help="row name in the table (default: Full)")
+    g = p.add_argument_group("push sweep (a task with fixed-force pushes: g1_stand)")
+    g.add_argument("--forces", type=float, nargs="*", default=None, metavar="N",
+                   help="push forces to sweep, increasing, in N (default: 0 25 ... 300)")
+    g.add_argument("--seconds", type=float, default=None, help="rollout length (s; default: the task's episode)")
     return p
 
 
@@ -51,12 +67,51 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     check_protocol_args(p, args)
     if args.num_envs is not None:
-        p.error("--num_envs is not used here: the batch is --lanes x --resets (one env per trial)")
+        p.error("--num_envs is not used here: the batch is --lanes x --resets (one env per trial; --forces x --resets "
+                "for a push sweep)")
     return args
 
 
-def output_stem(args: argparse.Namespace) -> str:
-    stem = "evaluation"
+SIT_TO_STAND, PUSH_SWEEP = "sit-to-stand protocol", "push sweep"
+# The flags only one protocol takes (argparse dest -> spelling).
+PROTOCOL_FLAGS = {
+    SIT_TO_STAND: {"lanes": "--lanes", "steps": "--steps", "seat_heights": "--seat-heights", "figures": "--figures",
+                   "no_video": "--no-video", "name": "--name"},
+    PUSH_SWEEP: {"forces": "--forces", "seconds": "--seconds"},
+}
+
+
+class EvaluationProtocolError(UserError, ValueError):
+    """A task evaluate.py has no protocol for, or a flag of the other protocol."""
+
+
+def evaluation_protocol(task: str) -> str:
+    """SIT_TO_STAND for a task with chair lanes (the `lanes` and `poses` evaluation options), PUSH_SWEEP for one with
+    fixed-force pushes (`push_force`); any other task is one clear error."""
+    task_class = task_registry.get_task_class(task)
+    options = set(getattr(task_class, "evaluation_options", ()))
+    if {"lanes", "poses"} <= options:
+        return SIT_TO_STAND
+    if PUSH_OPTION in options:
+        return PUSH_SWEEP
+    raise EvaluationProtocolError(
+        f"evaluate.py has no protocol for task {task!r} ({task_class.__name__}): it runs the sit-to-stand protocol "
+        f"(chair lanes) or the push sweep (fixed-force pushes); roll it out with play.py --task={task} instead"
+    )
+
+
+def check_protocol_flags(args: argparse.Namespace, protocol: str) -> None:
+    """A flag of the other protocol is one clear error, before anything is loaded or built."""
+    for other, flags in PROTOCOL_FLAGS.items():
+        given = [flag for dest, flag in flags.items() if getattr(args, dest) not in (None, False)]
+        if other != protocol and given:
+            raise EvaluationProtocolError(
+                f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} not apply to --task={args.task}, whose "
+                f"evaluation is the {protocol}: {'it is' if len(given) == 1 else 'they are'} the {other}'s"
+            )
+
+
+def output_stem(args: argparse.Namespace, stem: str = "evaluation") -> str:
     if args.backend != "warp":
         stem += f"_{args.backend}"
     if args.seat_heights:
@@ -65,48 +120,80 @@ def output_stem(args: argparse.Namespace) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    """Run the evaluation; returns the JSON written plus the output paths under "files"."""
+    """Run the task's evaluation; returns the JSON written plus the output paths under "files"."""
     args = parse_args(argv)
     if args.task not in task_registry.task_names:
         raise SystemExit(f"error: unknown --task {args.task!r}; registered: {task_registry.task_names}")
     _, train_cfg = task_registry.get_cfgs(args.task)
-    resets = args.resets or default_resets(args.device)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
     with exit_on_user_error():
-        check_sit_to_stand_task(args.task)
-        if args.figures:
-            require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
-        ckpt = resolve_checkpoint(args, train_cfg)
-        print(f"[evaluate] checkpoint: {ckpt}")
-        result = evaluate(
-            ckpt,
-            task=args.task,
-            lanes=args.lanes,
-            resets=resets,
-            seat_heights=args.seat_heights,
-            protocol=Protocol(steps=args.steps),
-            backend=args.backend,
-            device=args.device,
-            seed=seed,
-            trace="lanes" if args.figures else "none",
-            overrides=args.overrides,
-            progress=False if args.no_progress else None,
-        )
-        out = Path(args.out) if args.out else ckpt.parent / "evaluation"
-        stem = output_stem(args)
-        files: dict = {}
-        if args.figures:
-            from sts_gym.eval.figures import make_figures
+        protocol = evaluation_protocol(args.task)
+        check_protocol_flags(args, protocol)
+        if protocol == PUSH_SWEEP:
+            return sweep_pushes(args, train_cfg, seed)
+        return sit_to_stand(args, train_cfg, seed)
 
-            figs = make_figures(result, out / f"{stem}_figures", video=not args.no_video)
-            result.meta["figures"] = figs
-            files["figures"] = figs
-    js, md = write_result(result, out, name=args.name, stem=stem)
+
+def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
+    """The paper's protocol: evaluation.json/.md (+ figures)."""
+    name = args.name or "Full"
+    resets = args.resets or default_resets(args.device)
+    if args.figures:
+        require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
+    ckpt = resolve_checkpoint(args, train_cfg)
+    print(f"[evaluate] checkpoint: {ckpt}")
+    result = evaluate(
+        ckpt,
+        task=args.task,
+        lanes=args.lanes,
+        resets=resets,
+        seat_heights=args.seat_heights,
+        protocol=protocol_from_args(args),
+        backend=args.backend,
+        device=args.device,
+        seed=seed,
+        trace="lanes" if args.figures else "none",
+        overrides=args.overrides,
+        progress=False if args.no_progress else None,
+    )
+    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
+    stem = output_stem(args)
+    files: dict = {}
+    if args.figures:
+        from sts_gym.eval.figures import make_figures
+
+        figs = make_figures(result, out / f"{stem}_figures", video=not args.no_video)
+        result.meta["figures"] = figs
+        files["figures"] = figs
+    js, md = write_result(result, out, name=name, stem=stem)
     files.update(json=str(js), markdown=str(md))
-    print(result.markdown(args.name))
+    print(result.markdown(name))
     w = result.meta["wall_time_s"]
     print(f"[evaluate] {result.meta['protocol']['num_trials']} trials x {result.meta['steps_run']} steps on "
           f"{result.meta['device']} ({args.backend}): rollout {w['rollout']:.1f} s, total {w['total']:.1f} s")
+    return _written(js, md, files)
+
+
+def sweep_pushes(args: argparse.Namespace, train_cfg, seed: int) -> dict:
+    """The push sweep: evaluation_push.json/.md."""
+    forces = DEFAULT_FORCES if args.forces is None else check_forces(args.forces)
+    check_seconds(args.seconds)
+    resets = args.resets or default_resets(args.device, cpu=DEFAULT_CPU_RESETS)
+    ckpt = resolve_checkpoint(args, train_cfg)
+    print(f"[evaluate] checkpoint: {ckpt}")
+    result = push_sweep(ckpt, task=args.task, forces=forces, resets=resets, seconds=args.seconds,
+                        backend=args.backend, device=args.device, seed=seed, overrides=args.overrides,
+                        progress=False if args.no_progress else None)
+    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
+    js, md = write_report(result.to_json(), result.markdown(), out, output_stem(args, "evaluation_push"))
+    print(result.markdown())
+    p, w = result.meta["protocol"], result.meta["wall_time_s"]
+    print(f"[evaluate] {p['num_trials']} trials ({len(forces)} forces x {resets}) x {result.meta['steps_run']} "
+          f"steps on {result.meta['device']} ({args.backend}): rollout {w['rollout']:.1f} s, total {w['total']:.1f} s")
+    return _written(js, md, {"json": str(js), "markdown": str(md)})
+
+
+def _written(js: Path, md: Path, files: dict) -> dict:
     print(f"[evaluate] wrote {js} and {md}")
     data = json.loads(js.read_text())
     data["files"] = files
