@@ -144,7 +144,7 @@ def test_termination_term_errors(change, message):
 
 @pytest.mark.parametrize("policy, message", [
     (["gravity", "gyroo"], r"cfg\.observations\.policy: Humanoid has no method _obs_gyroo; its observation terms: "
-                           r"acc, actions, beta_max, dof_pos"),
+                           r"acc, actions, beta_max, com_height, com_vel, dof_pos"),
     (["gravity", "gravity"], r"'gravity' is listed twice"),
     ([], r"must be a non-empty list"),
 ])
@@ -152,6 +152,20 @@ def test_observation_term_errors(policy, message):
     cfg = StandCfg()
     cfg.observations.policy = policy
     with pytest.raises(TaskConfigError, match=message):
+        Humanoid(cfg, "cpu")
+
+
+def test_critic_extras_are_declared_observation_terms():
+    cfg = StandCfg()
+    cfg.observations.critic_extra = ["com_vel", "head_height"]
+    env = Humanoid(cfg, "cpu")
+    env.reset()
+    policy, critic = env.obs["policy"], env.obs["critic"]
+    assert critic.shape[1] == policy.shape[1] + 4
+    assert torch.equal(critic[:, -4:-1], env.com_vel.clamp(-100, 100))
+    assert torch.equal(critic[:, -1], env.head_height)
+    cfg.observations.critic_extra = ["head_heigth"]
+    with pytest.raises(TaskConfigError, match=r"cfg\.observations\.critic_extra: Humanoid has no method _obs_head_heigth"):
         Humanoid(cfg, "cpu")
 
 

@@ -82,6 +82,8 @@ class Humanoid(BaseTask):
         self.reward_bindings = bind_reward_terms(self, cfg.rewards, self.reward_stages)
         self.termination_functions = bind_termination_terms(self, cfg.termination)
         self.policy_terms = bind_observation_terms(self, cfg.observations.policy, "cfg.observations.policy")
+        self.critic_extra_terms = bind_observation_terms(self, cfg.observations.critic_extra,
+                                                         "cfg.observations.critic_extra", allow_empty=True)
         check_noise_scales(self, cfg.noise.scales)
         super().__init__(cfg, device, headless)
         self._init_indices()
@@ -366,6 +368,15 @@ class Humanoid(BaseTask):
     def _obs_beta_max(self) -> torch.Tensor:
         return self.beta_max.unsqueeze(1)
 
+    def _obs_head_height(self) -> torch.Tensor:
+        return self.head_height.unsqueeze(1)
+
+    def _obs_com_height(self) -> torch.Tensor:
+        return self.com[:, 2:3]
+
+    def _obs_com_vel(self) -> torch.Tensor:
+        return self.com_vel
+
     def policy_observations(self) -> torch.Tensor:
         """The terms of cfg.observations.policy, concatenated in order (g1_sts: the paper's 97-D vector)."""
         parts = [term() for _, term in self.policy_terms]
@@ -374,8 +385,11 @@ class Humanoid(BaseTask):
         return torch.cat(parts, dim=1)
 
     def privileged_observations(self) -> torch.Tensor:
-        """Extra critic inputs; none for the generic humanoid."""
-        return torch.zeros(self.num_envs, 0, device=self.device)
+        """The terms of cfg.observations.critic_extra, concatenated in order: the critic's inputs beyond the
+        policy's ((N, 0) when there are none)."""
+        if not self.critic_extra_terms:
+            return torch.zeros(self.num_envs, 0, device=self.device)
+        return torch.cat([term() for _, term in self.critic_extra_terms], dim=1)
 
     def _noise_scale_vec(self, widths: list[int]) -> torch.Tensor:
         s = self.cfg.noise.scales

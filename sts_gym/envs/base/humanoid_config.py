@@ -57,10 +57,12 @@ class HumanoidCfg(BaseConfig):
             abs_pitch_above = TerminationTerm(params={"angle": 1.0})  # rad, trunk
 
     class observations:
-        # The policy observation: the env's `_obs_<name>` terms, concatenated in this order; the critic sees these
-        # and the env's privileged_observations(). Humanoid's terms: gravity (projected, trunk frame), gyro, acc
-        # (trunk IMU), dof_pos, dof_vel, actions (the last action), beta_max (the action-scale factor).
+        # The policy observation: the env's `_obs_<name>` terms, concatenated in this order. Humanoid's terms:
+        # gravity (projected, trunk frame), gyro, acc (trunk IMU), dof_pos, dof_vel, actions (the last action),
+        # beta_max (the action-scale factor).
         policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions"]
+        # The critic sees the policy terms (without their noise), then these `_obs_<name>` terms (privileged).
+        critic_extra: list[str] = []
 
     class rewards:
         class terms:

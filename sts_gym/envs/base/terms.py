@@ -94,14 +94,15 @@ def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable
     return bound
 
 
-def bind_observation_terms(env: Any, names: Any, where: str) -> list[tuple[str, Callable]]:
-    """`env._obs_<name>` for each name in `names`, in order; TaskConfigError for an unknown or repeated name."""
+def bind_observation_terms(env: Any, names: Any, where: str, allow_empty: bool = False) -> list[tuple[str, Callable]]:
+    """`env._obs_<name>` for each name in `names`, in order; TaskConfigError for an unknown or repeated name (and
+    for an empty list unless `allow_empty`)."""
     if callable(getattr(env, "proprioception", None)):  # the old fixed vector: an override would go unread
         raise TaskConfigError(f"{type(env).__name__}.proprioception(): the policy observation is now {where}, the "
                               "names of _obs_<name> methods (sts_gym.envs.base.terms)")
-    if isinstance(names, str) or not names:
-        raise TaskConfigError(f"{where} must be a non-empty list of the names of {type(env).__name__}'s _obs_<name> "
-                              "methods")
+    if isinstance(names, str) or names is None or (not names and not allow_empty):
+        kind = "a list" if allow_empty else "a non-empty list"
+        raise TaskConfigError(f"{where} must be {kind} of the names of {type(env).__name__}'s _obs_<name> methods")
     bound = []
     for name in names:
         if name in (b[0] for b in bound):

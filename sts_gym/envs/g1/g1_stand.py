@@ -197,21 +197,18 @@ class G1Stand(Humanoid):
         self._survived_push_sum += torch.where(survived, self.episode_max_push, 0.0).sum()
         self._survived_count += survived.sum()
 
-    def privileged_observations(self) -> torch.Tensor:
-        """Critic-only: heights, COM motion, the COM and the support, foot loads and the push acting now."""
-        acting = self.push_acting.float().unsqueeze(1)
-        return torch.cat(
-            (
-                self.head_height.unsqueeze(1),
-                self.com[:, 2:3],
-                self.com_vel,
-                self.com[:, :2] - self.support_centroid,
-                self.foot_corner_force / 100.0,
-                self.push_force * acting / 100.0,
-                self.push_magnitude.unsqueeze(1) / 100.0,
-            ),
-            dim=1,
-        )
+    # Critic-only observation terms (cfg.observations.critic_extra): the COM and the support, foot loads, pushes.
+    def _obs_com_support_offset(self) -> torch.Tensor:
+        return self.com[:, :2] - self.support_centroid
+
+    def _obs_foot_corner_force(self) -> torch.Tensor:
+        return self.foot_corner_force / 100.0
+
+    def _obs_push_acting(self) -> torch.Tensor:
+        return self.push_force * self.push_acting.float().unsqueeze(1) / 100.0
+
+    def _obs_push_magnitude(self) -> torch.Tensor:
+        return self.push_magnitude.unsqueeze(1) / 100.0
 
     def step_log(self) -> dict[str, torch.Tensor]:
         force = self.push_curriculum.force

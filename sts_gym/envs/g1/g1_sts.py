@@ -250,21 +250,24 @@ class G1Sts(Humanoid):
             self.curriculum_holdout &= ~self.reset_buf
         self.beta_max.copy_(cur.beta_max)
 
-    def privileged_observations(self) -> torch.Tensor:
-        """Critic-only: rise state, contact state, assist force and the chair."""
-        return torch.cat(
-            (
-                self.head_height.unsqueeze(1),
-                self.rho.unsqueeze(1),
-                (self.cop - self.feet_mid[:, :2]),
-                (self.hull_centroid - self.feet_mid[:, :2]),
-                self.touch_force / 100.0,
-                self.com_vel,
-                self.seat_height.unsqueeze(1),
-                self.assist_force.unsqueeze(1) / 100.0,
-            ),
-            dim=1,
-        )
+    # Critic-only observation terms (cfg.observations.critic_extra): rise state, contact state, assist and chair.
+    def _obs_rise_fraction(self) -> torch.Tensor:
+        return self.rho.unsqueeze(1)
+
+    def _obs_cop_offset(self) -> torch.Tensor:
+        return self.cop - self.feet_mid[:, :2]
+
+    def _obs_hull_offset(self) -> torch.Tensor:
+        return self.hull_centroid - self.feet_mid[:, :2]
+
+    def _obs_touch_force(self) -> torch.Tensor:
+        return self.touch_force / 100.0
+
+    def _obs_seat_height(self) -> torch.Tensor:
+        return self.seat_height.unsqueeze(1)
+
+    def _obs_assist_force(self) -> torch.Tensor:
+        return self.assist_force.unsqueeze(1) / 100.0
 
     def step_log(self) -> dict[str, torch.Tensor]:
         log = dict(self.curriculum.log_dict())

@@ -54,6 +54,10 @@ class G1StsCfg(HumanoidCfg):
         # The paper's 97-D vector (Eq. 1): [g_b, omega_b, a_b, q, qdot, a_{t-1}, beta_max]; the shipped checkpoint
         # (resources/policies/g1_sts) reads exactly this order.
         policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions", "beta_max"]
+        # The critic's extras (G1Sts's _obs_ terms): head height, rise fraction, COP and support-hull centroid from
+        # the feet's midpoint (x, y), the touch sensors (/100 N), COM velocity, seat height, assist force (/100 N).
+        critic_extra = ["head_height", "rise_fraction", "cop_offset", "hull_offset", "touch_force", "com_vel",
+                        "seat_height", "assist_force"]
 
     class rise:
         """Rise fraction rho = (h_head - h0) / max(h_stand - h0, eps) and its stage boundaries."""
