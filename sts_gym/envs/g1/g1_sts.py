@@ -90,7 +90,7 @@ class G1Sts(Humanoid):
         """Geom pairs (environment, non-foot robot geom) whose contacts the anti-brace term counts."""
         mjm = self.mj_model
         env_geom = torch.zeros(mjm.ngeom, dtype=torch.bool)
-        env_geom[[geom_id(mjm, "floor"), self.seat_geom]] = True
+        env_geom[[geom_id(mjm, self.cfg.asset.floor_geom), self.seat_geom]] = True
         foot_bodies = set(self.foot_bodies)
         robot = torch.tensor([mjm.geom_bodyid[g] != 0 for g in range(mjm.ngeom)])
         foot = torch.tensor([int(mjm.geom_bodyid[g]) in foot_bodies for g in range(mjm.ngeom)])

@@ -26,6 +26,7 @@ class G1StsCfg(HumanoidCfg):
         chair and the pose library."""
 
         waist_yaw_joint = G1.yaw_joints[0]
+        floor_geom = "floor"  # with the seat: the environment geoms whose contacts with non-foot links are braces
         seat_geom = "seat"
         pelvis_touch_sensor = "pelvis_touch"  # its site is where the seat load acts when nothing touches the seat
         # The seat's whole load (pelvis and hip links): a contact sensor, as a touch sensor sees only its own body.
