@@ -10,6 +10,7 @@ from sts_gym.sts.cop import (
     point_in_support_polygon,
     support_hull,
     support_hull_area_centroid,
+    support_hull_polygon,
     support_hull_centroid,
 )
 
@@ -286,3 +287,20 @@ def test_forbid_host_sync_guard_works():
     with pytest.raises(RuntimeError), forbid_host_sync():
         if torch.ones(1) > 0:
             pass
+
+
+def test_support_hull_polygon_walks_the_hull_counter_clockwise():
+    pts = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.5, 0.5], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.2, 0.1]],
+                       dtype=torch.float64)
+    contact = torch.tensor([True, True, True, True, True, True, False])
+    poly = support_hull_polygon(pts, contact)
+    assert poly.tolist() == [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]  # interior, duplicate, lifted: out
+    x, y = poly[:, 0], poly[:, 1]
+    assert float((x * y.roll(-1) - x.roll(-1) * y).sum()) / 2 == pytest.approx(1.0)  # positive: counter-clockwise
+
+
+def test_support_hull_polygon_is_empty_without_area():
+    line = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]], dtype=torch.float64)
+    assert support_hull_polygon(line, torch.ones(3, dtype=torch.bool)).shape == (0, 2)
+    square = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
+    assert support_hull_polygon(square, torch.tensor([True, True, False, False])).shape == (0, 2)

@@ -11,6 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from sts_gym.sts.cop import support_hull_polygon
 
 SEAT_OFF_FORCE = 1.0  # N: the seat counts as unloaded below this
 PITCH_JOINTS = ("hip_pitch", "knee", "ankle_pitch")
@@ -56,28 +59,6 @@ def rise_step(head: np.ndarray, h0: float, h_stand: float, fraction: float = 0.9
     rho = (head - h0) / max(h_stand - h0, 1e-6)
     hit = np.flatnonzero(rho >= fraction)
     return None if hit.size == 0 else int(hit[0])
-
-
-def _convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull vertices of 2-D points (Andrew's monotone chain)."""
-    pts = np.unique(np.round(points, 9), axis=0)
-    if len(pts) < 3:
-        return pts
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    def half(seq):
-        out: list[np.ndarray] = []
-        for p in seq:
-            while len(out) >= 2 and cross(out[-2], out[-1], p) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
 
 
 # ==============================================================================================================
@@ -146,7 +127,7 @@ def plot_cop_locus(series: dict, dt: float, path: str | Path) -> Path:
     corners = series["touch_pos"][-1, :8, :2]
     contact = series["foot_corner_contact"][-1].astype(bool)
     fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
-    hull = _convex_hull(corners[contact]) if contact.sum() >= 3 else np.zeros((0, 2))
+    hull = support_hull_polygon(torch.as_tensor(corners, dtype=torch.float64), torch.as_tensor(contact)).numpy()
     if len(hull) >= 3:
         ax.fill(hull[:, 0], hull[:, 1], color="tab:green", alpha=0.15, label="foot support polygon (final)")
         ax.plot(*np.vstack([hull, hull[:1]]).T, color="tab:green", lw=1)

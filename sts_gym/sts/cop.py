@@ -14,6 +14,7 @@ __all__ = [
     "centre_of_pressure",
     "support_hull",
     "support_hull_area_centroid",
+    "support_hull_polygon",
     "support_hull_centroid",
     "point_in_support_polygon",
     "capture_point",
@@ -92,6 +93,24 @@ def support_hull(points_xy: Tensor, in_contact: Tensor, tol: float = 1e-5) -> Te
 
     uniq_pair = unique[:, :, None] & unique[:, None, :]
     return uniq_pair & (length > tol) & all_left & no_between
+
+
+def support_hull_polygon(points_xy: Tensor, in_contact: Tensor, tol: float = 1e-5) -> Tensor:
+    """The support hull of one set of points as its counter-clockwise vertices, (M, 2), by walking the edges of
+    `support_hull` (for plots and reports; not batched). Fewer than 3 non-collinear contacts: (0, 2).
+
+    Args:
+        points_xy: (K, 2) planar points; in_contact: (K,) bool.
+    """
+    edges = support_hull(points_xy[None], in_contact[None].bool(), tol)[0]
+    successor = {int(i): int(j) for i, j in edges.nonzero().tolist()}
+    if len(successor) < 3 or any((edges[i].sum() != 1) for i in successor):
+        return points_xy.new_zeros((0, 2))
+    start = min(successor)
+    order = [start]
+    while (nxt := successor[order[-1]]) != start and len(order) <= len(successor):
+        order.append(nxt)
+    return points_xy[order]
 
 
 def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
