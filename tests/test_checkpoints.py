@@ -191,6 +191,30 @@ def test_resume_continues_the_learning_rate_and_the_iteration(trained, registry,
     assert sorted(f for f in os.listdir(resumed.logger.log_dir) if f.endswith(".pt")) == ["model_3.pt", "model_4.pt"]
 
 
+def test_a_resumed_policys_action_std_can_be_capped(trained, registry, tmp_path):
+    resumed = _runner(registry, tmp_path, "--resume", "--run_name", "second")
+    std = resumed.alg.get_policy().distribution.std_param
+    with torch.no_grad():
+        std.copy_(torch.linspace(0.2, 1.6, std.numel()))
+    before = resumed.cap_action_std(0.6)
+    assert before == pytest.approx(torch.linspace(0.2, 1.6, std.numel()).tolist())
+    assert torch.equal(std.detach(), torch.linspace(0.2, 1.6, std.numel()).clamp(max=0.6))
+    resumed.learn(1)  # still a learned parameter
+    assert std.requires_grad and float(std.detach().max()) <= 0.6 + 0.05
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="must be a positive number"):
+            resumed.cap_action_std(bad)
+
+
+def test_train_asks_for_resume_with_an_action_std_cap(capsys):
+    from sts_gym.scripts import train as train_script
+
+    with pytest.raises(SystemExit):
+        train_script.parse_args(["--task=g1_sts", "--action_std_max", "0.6"])
+    assert "--action_std_max caps a resumed policy's action std: add --resume" in capsys.readouterr().err
+    assert train_script.parse_args(["--resume", "--action_std_max", "0.6"]).action_std_max == 0.6
+
+
 # --------------------------------------------------------------------------------------
 # Wall-clock limit
 # --------------------------------------------------------------------------------------

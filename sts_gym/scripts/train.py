@@ -3,6 +3,7 @@
     python sts_gym/scripts/train.py --task=g1_sts [--num_envs 4096 --max_iterations 1500 --ablation cop_off ...]
     python sts_gym/scripts/train.py --task=g1_sts --max_minutes 240 --save_interval 100
     python sts_gym/scripts/train.py --task=g1_sts --resume [--load_run <run> --checkpoint 500]
+    python sts_gym/scripts/train.py --task=g1_sts --resume --load_run <run> --action_std_max 0.6
     torchrun --nproc_per_node=N sts_gym/scripts/train.py --task=g1_sts --distributed
 
 SIGINT (Ctrl-C) or SIGTERM: training stops at the end of the current iteration, saving a checkpoint (with the
@@ -27,6 +28,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not args.resume and (args.load_run is not None or args.checkpoint is not None):
         p.error("--load_run/--checkpoint pick the checkpoint to resume from: add --resume "
                 "(without it training starts from scratch)")
+    if args.action_std_max is not None and not args.resume:
+        p.error("--action_std_max caps a resumed policy's action std: add --resume (a new policy starts at the "
+                "config's train.actor.distribution_cfg.init_std)")
     return args
 
 
@@ -38,6 +42,10 @@ def train(args: argparse.Namespace) -> Any:
         train_cfg.runner.run_name = args.ablation
     env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg)
     runner, train_cfg = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg)
+    if getattr(args, "action_std_max", None) is not None:
+        before = runner.cap_action_std(args.action_std_max)
+        print(f"[sts_gym] action std capped at {args.action_std_max:g}: {sum(b > args.action_std_max for b in before)}"
+              f" of {len(before)} joints were above it (max {max(before):.3f})")
     runner.learn(num_learning_iterations=train_cfg.runner.max_iterations, init_at_random_ep_len=True)
     return runner
 

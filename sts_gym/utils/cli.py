@@ -91,7 +91,8 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def add_training_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add train.py's own flags (``--max_minutes``, ``--save_interval``) to ``parser``; returns it."""
+    """Add train.py's own flags (``--max_minutes``, ``--save_interval``, ``--action_std_max``) to ``parser``; returns
+    it."""
     g = parser.add_argument_group("training")
     g.add_argument(
         "--max_minutes", type=_positive_float, default=None,
@@ -101,6 +102,11 @@ def add_training_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     g.add_argument(
         "--save_interval", type=_positive_int, default=None,
         help="Save a checkpoint every N iterations (overrides config).",
+    )
+    g.add_argument(
+        "--action_std_max", type=_positive_float, default=None, metavar="STD",
+        help="With --resume: lower the loaded policy's action std to at most STD per joint before training on "
+             "(a checkpoint whose std grew under an entropy bonus; with no bonus PPO brings it down slowly).",
     )
     return parser
 

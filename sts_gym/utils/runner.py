@@ -8,6 +8,7 @@ an iteration, saving a checkpoint, on SIGINT/SIGTERM or before ``cfg["max_minute
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import threading
@@ -166,6 +167,26 @@ class StsRunner(OnPolicyRunner):
         if state is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(state)
         return infos
+
+    def cap_action_std(self, max_std: float) -> list[float]:
+        """Lower every action std of the policy above `max_std` to it (others unchanged), e.g. after resuming a
+        checkpoint whose std grew under an entropy bonus; returns the stds before. ValueError for a policy without
+        a learned Gaussian std or a `max_std` that is not a positive number."""
+        if not (math.isfinite(max_std) and max_std > 0):
+            raise ValueError(f"the action std cap must be a positive number, got {max_std}")
+        dist = getattr(self.alg.get_policy(), "distribution", None)
+        param = getattr(dist, "std_param", None)
+        log_param = getattr(dist, "log_std_param", None)
+        with torch.no_grad():
+            if param is not None:
+                before = param.detach().clone()
+                param.clamp_(max=max_std)
+            elif log_param is not None:
+                before = log_param.detach().exp()
+                log_param.clamp_(max=math.log(max_std))
+            else:
+                raise ValueError("the policy has no learned Gaussian action std (std_param or log_std_param) to cap")
+        return before.tolist()
 
     def _check_fits(self, path: str, loaded: dict) -> None:
         """A ``CheckpointError`` saying how the saved networks differ from the ones built for this task."""
