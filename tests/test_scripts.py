@@ -193,6 +193,22 @@ def test_benchmark_stage_profile_times_every_stage_and_restores_the_env():
     assert "step" not in vars(env.sim) and "compute_reward" not in vars(env)
 
 
+def test_benchmark_counts_the_torch_ops_of_every_stage_and_restores_the_env():
+    from sts_gym.scripts.benchmark import STAGES, stage_op_counts
+
+    env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]))
+    actions = torch.zeros(2, 29)
+    ops = stage_op_counts(env, actions, steps=2)
+    assert set(ops) == {"total", *STAGES}
+    assert ops["sim.step"] < 20  # the physics is Warp's; torch only tracks the contact buffers' usage
+    assert all(ops[k] > 0 for k in ("pre_physics_step", "compute_reward", "compute_observations"))
+    # the stages run inside the step, beside its own bookkeeping (reset_idx also runs a compute_derived)
+    assert ops["total"] > sum(ops[k] for k in STAGES if k != "reset_idx")
+    assert "step" not in vars(env.sim) and "compute_reward" not in vars(env)
+    env.compute_reward = lambda _fn=env.compute_reward: (_fn(), torch.ones(3) + 1)[0]  # two more ops a step
+    assert stage_op_counts(env, actions, steps=2)["compute_reward"] == ops["compute_reward"] + 2
+
+
 # --------------------------------------------------------------------------------------
 # train.py flags, signals, and damaged checkpoints given to the scripts
 # --------------------------------------------------------------------------------------

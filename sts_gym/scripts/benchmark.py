@@ -9,7 +9,9 @@ Prints a table and writes JSON. Columns (control steps per second = env-steps/s,
   (a)+ppo         bare stepping + trivial obs/reward + rsl-rl PPO (collection + update): the upper bound for (c)
   (c) train       a full rsl-rl PPO iteration on our env (collection + update)
 Warm-up excluded, synchronised timing, medians of repeats; the card's name and GPU memory are recorded, and
-the milliseconds per step of each stage of VecEnv.step (synchronised around each stage) are printed after the table.
+the milliseconds per step of each stage of VecEnv.step (synchronised around each stage) and its torch operators per
+step (non-view aten ops: on CUDA about one kernel launch each, the measure of a launch-bound step on any device) are
+printed after the table.
 """
 
 from __future__ import annotations
@@ -20,9 +22,13 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from sts_gym.utils.progress import progress_bar
 
@@ -48,33 +54,74 @@ STAGES = ("pre_physics_step", "sim.step", "compute_derived", "check_termination"
           "update_curriculum", "reset_idx", "compute_observations")
 
 
+@contextmanager
+def _stages_wrapped(env, around: Callable[..., Any]) -> Iterator[None]:
+    """Within the block, each stage of STAGES runs as ``around(name, stage_fn, *args, **kwargs)``."""
+    originals = []
+    for name in STAGES:
+        owner, attr = (env.sim, "step") if name == "sim.step" else (env, name)
+        fn = getattr(owner, attr)
+        setattr(owner, attr, lambda *a, _fn=fn, _name=name, **kw: around(_name, _fn, *a, **kw))
+        originals.append((owner, attr))
+    try:
+        yield
+    finally:
+        for owner, attr in originals:
+            delattr(owner, attr)  # back to the class's method
+
+
 def stage_profile(env, actions: torch.Tensor, steps: int) -> dict[str, float]:
     """Median milliseconds per control step of each stage of `env.step`, synchronised around every stage."""
     device = str(env.device)
     times: dict[str, list[float]] = {k: [] for k in STAGES}
-    originals = {}
-    for name in STAGES:
-        owner, attr = (env.sim, "step") if name == "sim.step" else (env, name)
-        fn = getattr(owner, attr)
-        originals[name] = (owner, attr)
 
-        def timed(*a, _fn=fn, _name=name, **kw):
-            _sync(device)
-            t = time.perf_counter()
-            out = _fn(*a, **kw)
-            _sync(device)
-            times[_name].append((time.perf_counter() - t) * 1e3)
-            return out
+    def timed(name, fn, *a, **kw):
+        _sync(device)
+        t = time.perf_counter()
+        out = fn(*a, **kw)
+        _sync(device)
+        times[name].append((time.perf_counter() - t) * 1e3)
+        return out
 
-        setattr(owner, attr, timed)
-    try:
+    with _stages_wrapped(env, timed):
         for _ in range(steps):
             env.step(actions)
-    finally:
-        for owner, attr in originals.values():
-            delattr(owner, attr)  # back to the class's method
     # reset_idx runs compute_derived again inside it: report it on its own line, not twice in the total.
     return {k: statistics.median(v) if v else 0.0 for k, v in times.items()}
+
+
+class _TorchOpCounter(TorchDispatchMode):
+    """Counts the aten operators that run, leaving out views (no kernel): on CUDA, about one launch each."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if not func.is_view:
+            self.count += 1
+        return func(*args, **(kwargs or {}))
+
+
+def stage_op_counts(env, actions: torch.Tensor, steps: int) -> dict[str, float]:
+    """Median torch operators per control step: of the whole `env.step` ("total") and of each stage (reset_idx
+    includes the compute_derived it runs). Warp's launches are not torch operators: the physics substeps are one
+    CUDA graph, the fused support hull one kernel."""
+    counts: dict[str, list[int]] = {k: [] for k in ("total", *STAGES)}
+    counter = _TorchOpCounter()
+
+    def counted(name, fn, *a, **kw):
+        before = counter.count
+        out = fn(*a, **kw)
+        counts[name].append(counter.count - before)
+        return out
+
+    with _stages_wrapped(env, counted), counter:
+        for _ in range(steps):
+            before = counter.count
+            env.step(actions)
+            counts["total"].append(counter.count - before)
+    return {k: statistics.median(v) if v else 0.0 for k, v in counts.items()}
 
 
 def _gpu_used_mib(device: str) -> float | None:
@@ -149,6 +196,7 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     out["vecenv_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
     out["gpu_mem_env_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
     out["stage_ms"] = stage_profile(env, actions, max(3, steps // 4))
+    out["torch_ops_per_step"] = stage_op_counts(env, actions, 3)
 
     # (a)+PPO and (c) with rsl-rl's runner, no logging
     bare = _BareEnv(env)
@@ -216,6 +264,9 @@ def main(argv: list[str] | None = None) -> None:
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items())
         print(f"num_envs={r['num_envs']} ms per step by stage (synchronised): {stages}")
+        ops = r["torch_ops_per_step"]
+        print(f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
+              + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES))
     best = max(rows, key=lambda r: r["train_steps_per_s"])
     report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
     a.out.write_text(json.dumps(report, indent=2))
