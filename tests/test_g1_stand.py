@@ -170,18 +170,23 @@ def test_play_records_video(trained, tmp_path, offscreen_gl):
     assert Path(result["video"]).stat().st_size > 0
 
 
+def _pelvis_push_forces(env, seconds: float = 0.3) -> torch.Tensor:
+    """(T, N) the horizontal force on every env's pelvis at each step of a zero-action rollout from a reset."""
+    env.reset()
+    forces = []
+    with torch.inference_mode():
+        for _ in range(int(seconds / env.dt)):
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+            forces.append(torch.linalg.vector_norm(env.sim.xfrc_applied[:, env.root_body, :2], dim=1))
+    return torch.stack(forces)
+
+
 def test_evaluation_mode_pushes_with_the_fixed_force_and_freezes_the_curriculum():
     env = make_env(interval_s=(0.1, 0.1), duration_s=0.04)
     env.push_curriculum.level.fill_(3)
     env.set_evaluation_mode(push_force=70.0)
     assert env.evaluation and not env.cfg.noise.add_noise
-    env.reset()
-    forces = []
-    with torch.inference_mode():
-        for _ in range(int(0.3 / env.dt)):
-            env.step(torch.zeros(env.num_envs, env.num_actions))
-            forces.append(torch.linalg.vector_norm(env.sim.xfrc_applied[:, env.root_body, :2], dim=1))
-    acting = torch.stack(forces)
+    acting = _pelvis_push_forces(env)
     assert (acting > 0).any()
     torch.testing.assert_close(acting[acting > 0], torch.full_like(acting[acting > 0], 70.0))
     assert env.push_curriculum.level.tolist() == [3] * N
@@ -230,13 +235,7 @@ def test_evaluation_mode_gives_every_env_its_own_force():
     env = make_env(interval_s=(0.1, 0.1), duration_s=0.04)
     env.set_evaluation_mode(push_force=[0.0, 30.0, 60.0])  # 4 envs: 0, 30, 60, 0 N
     torch.testing.assert_close(env.push_magnitude, torch.tensor([0.0, 30.0, 60.0, 0.0]))
-    env.reset()
-    forces = []
-    with torch.inference_mode():
-        for _ in range(int(0.3 / env.dt)):
-            env.step(torch.zeros(env.num_envs, env.num_actions))
-            forces.append(torch.linalg.vector_norm(env.sim.xfrc_applied[:, env.root_body, :2], dim=1))
-    acting = torch.stack(forces)  # (T, N)
+    acting = _pelvis_push_forces(env)
     assert (acting[:, [0, 3]] == 0).all()
     for i, force in ((1, 30.0), (2, 60.0)):
         pushed = acting[:, i][acting[:, i] > 0]
