@@ -3,6 +3,8 @@ overflow check, written against the torch views of `SimState` and the bookkeepin
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
+
 import torch
 from torch import Tensor
 
@@ -20,6 +22,11 @@ class SimBase(SimState):
     max_nacon: Tensor  # () int32 peak contacts in the pool since construction
     max_nefc: Tensor  # () int32 peak constraint rows of any world since construction
     _contact_index: Tensor  # (naconmax,) arange, the pool entries' indices
+    supports_step_capture: bool = False  # whether `join_capture` works (MuJoCo Warp on CUDA)
+
+    def join_capture(self) -> AbstractContextManager[None]:
+        raise RuntimeError(f"the {self.backend_name} backend on {self.torch_device} cannot join a CUDA graph capture "
+                           "(MuJoCo Warp on CUDA can): set cfg.sim.capture_env_step = False")
 
     def overflow_bits_seen(self) -> Overflow:
         raise NotImplementedError

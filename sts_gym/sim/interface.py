@@ -9,6 +9,7 @@ ctrl, qacc_warmstart, qfrc_applied, xfrc_applied, time) changes the simulation, 
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -63,6 +64,7 @@ class SimState(Protocol):
     contact_worldid: Tensor  # (nworld * nconmax,) int32 the world of each contact
     contact_dist: Tensor  # (nworld * nconmax,) signed distance of each contact (negative: penetration)
     overflow: Tensor  # (nworld,) int32 `Overflow` flags each world raised since construction
+    supports_step_capture: bool  # whether `join_capture` works (MuJoCo Warp on CUDA)
     model_fields: dict[str, Tensor]  # the batched model fields (SimOptions.batched_model_fields), (nworld, ...)
 
 
@@ -75,6 +77,10 @@ class Simulator(SimState, Protocol):
 
     def forward(self) -> None:
         """Recompute derived quantities (kinematics, contacts, sensors) from qpos/qvel/ctrl in every world."""
+
+    def join_capture(self) -> AbstractContextManager[None]:
+        """Inside `torch.cuda.graph`: a block whose simulator calls are recorded into torch's capture (an env step
+        captured whole, `StepGraph`); raises on a backend that cannot."""
 
     def kinematics(self) -> None:
         """Recompute positions only (bodies, sites, geoms, subtree COMs) from qpos in every world; cheap."""

@@ -6,6 +6,9 @@ graph on CUDA; on Warp's CPU device the same code runs eagerly.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import mujoco
 import torch
 
@@ -66,6 +69,7 @@ class BatchedSim(SimBase):
         self.torch_device = torch.device(device)
         self.wp_device = warp_device(device)
         self.is_cuda = self.torch_device.type == "cuda"
+        self.supports_step_capture = self.is_cuda
         with wp.ScopedDevice(self.wp_device):
             self.model = mjw.put_model(mjm, batch_sizes={f: nworld for f in self.opt.batched_model_fields})
             self.data = mjw.make_data(mjm, nworld=nworld, nconmax=self.opt.nconmax, njmax=self.opt.njmax)
@@ -113,7 +117,8 @@ class BatchedSim(SimBase):
     def step(self) -> None:
         """Advance every world by one control step (`substeps` physics steps)."""
         with wp.ScopedDevice(self.wp_device):
-            if self.is_cuda and self.opt.use_cuda_graph:
+            # Inside an outer capture (`join_capture`) the substeps are recorded into it, not into a graph of ours.
+            if self.is_cuda and self.opt.use_cuda_graph and not torch.cuda.is_current_stream_capturing():
                 if self._graph is None:
                     self._substeps()  # compile and load every kernel before capturing them
                     with wp.ScopedCapture() as capture:
@@ -123,6 +128,20 @@ class BatchedSim(SimBase):
             else:
                 self._substeps()
         self._track_buffers()
+
+    @contextmanager
+    def join_capture(self) -> Iterator[None]:
+        """Within the block (itself inside `torch.cuda.graph`), Warp launches go to torch's capturing stream and are
+        recorded into torch's graph, Warp knowing a capture is open (so mujoco_warp's conditional loops record)."""
+        if not self.is_cuda:
+            raise RuntimeError("join_capture needs a CUDA device: Warp's CPU device cannot join a torch capture")
+        stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
+        with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream):
+            wp.capture_begin(stream=stream, external=True)
+            try:
+                yield
+            finally:
+                wp.capture_end(stream=stream)
 
     def forward(self) -> None:
         """Recompute derived quantities (kinematics, contacts, sensors) from qpos/qvel/ctrl in every world."""

@@ -10,11 +10,21 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from sts_gym import STS_GYM_ROOT
+from sts_gym.envs.base.step_graph import StepGraph, state_owners
 from sts_gym.sim import SimOptions, Simulator, make_sim
 
 
 class BaseTask(VecEnv):
-    """Owns the simulator and the rsl-rl buffers; subclasses fill in actions, rewards and observations."""
+    """Owns the simulator and the rsl-rl buffers; subclasses fill in actions, rewards and observations.
+
+    `step()` is a device part (`step_body`: PD targets, physics, then `post_physics_step`), which never syncs with the
+    host and changes no plain attribute, and a host part (`host_step`: counters, log publication, overflow checks).
+    With `cfg.sim.capture_env_step` on a simulator that can join a capture (MuJoCo Warp on CUDA), the device part
+    runs as one CUDA graph after `cfg.sim.capture_warmup_steps` eager steps (`StepGraph`).
+    """
+
+    # Plain attributes the host part changes every step: a captured graph does not depend on them.
+    host_step_attributes: tuple[str, ...] = ("common_step_counter", "extras")
 
     def __init__(self, cfg, device: str, headless: bool = True):
         self.cfg = cfg
@@ -37,6 +47,11 @@ class BaseTask(VecEnv):
         self.extras: dict = {}
         self.common_step_counter = 0
         self.obs: TensorDict | None = None
+        self.step_graph: StepGraph | None = None
+        if getattr(cfg.sim, "capture_env_step", False) and self.sim.supports_step_capture:
+            self.step_graph = StepGraph(self.step_body, lambda: state_owners(self), self.sim.join_capture,
+                                        warmup=int(cfg.sim.capture_warmup_steps),
+                                        host_attributes=self.host_step_attributes)
 
     # --------------------------------------------------------------------------------------------- the model
     def scene_path(self) -> Path:
@@ -71,13 +86,28 @@ class BaseTask(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        if self.step_graph is None:
+            self.step_body(actions)
+        else:
+            self.step_graph(actions)
+        self.common_step_counter += 1
+        self.host_step()
+        if self.step_graph is None:
+            return self.obs, self.rew_buf, self.reset_buf, self.extras
+        # A replay overwrites these tensors in place; rsl-rl keeps the last step's observations while it steps.
+        return self.obs.clone(), self.rew_buf.clone(), self.reset_buf.clone(), self.extras
+
+    def step_body(self, actions: torch.Tensor) -> None:
+        """The device part of a step: no host sync, no change to a plain attribute (it may run as a CUDA graph)."""
         self.pre_physics_step(actions)
         self.sim.step()
         self.post_physics_step()
+
+    def host_step(self) -> None:
+        """The host part of a step, after the device part: here the periodic buffer-overflow check."""
         interval = self.cfg.sim.overflow_check_interval
         if interval and self.common_step_counter % interval == 0:
             self.sim.check_overflow()
-        return self.obs, self.rew_buf, self.reset_buf, self.extras
 
     def pre_physics_step(self, actions: torch.Tensor) -> None:
         raise NotImplementedError

@@ -238,7 +238,6 @@ class Humanoid(BaseTask):
 
     def post_physics_step(self) -> None:
         self.episode_length_buf += 1
-        self.common_step_counter += 1
         self.compute_derived()
         self.check_termination()
         self.compute_reward()
@@ -249,7 +248,13 @@ class Humanoid(BaseTask):
         self.compute_observations()
         self.com_prev.copy_(self.com)
         self.head_prev.copy_(self.head_height)
+
+    def host_step(self) -> None:
+        """Host part of a step: the time-outs for rsl-rl, the episode log once per `cfg.env.log_interval` steps."""
+        super().host_step()
         self.extras["time_outs"] = self.time_out_buf
+        interval = getattr(self.cfg.env, "log_interval", 24)
+        self.extras["log"] = self.publish_episode_log() if self.common_step_counter % interval == 0 else {}
 
     def check_termination(self) -> None:
         finite_state = torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1)
@@ -471,19 +476,18 @@ class Humanoid(BaseTask):
         return self.reward_scaler(rew, self.reset_buf)
 
     def log_finished_episodes(self, mask: torch.Tensor) -> None:
-        """Per-term episode sums of finished episodes, averaged over a window of steps, on the device.
-
-        rsl-rl averages every `extras["log"]` entry it sees in an iteration, so the window mean is published once
-        per `cfg.env.log_interval` steps (no host sync to ask whether an env finished).
-        """
+        """Add the per-term episode sums of the episodes finishing now to the window `publish_episode_log` reads."""
         w = mask.float()
         self._finished_count += w.sum()
         self._finished += w @ self.episode_sums
         self.episode_sums.masked_fill_(mask.unsqueeze(1), 0.0)
-        interval = getattr(self.cfg.env, "log_interval", 24)
-        if self.common_step_counter % interval != 0:
-            self.extras["log"] = {}
-            return
+
+    def publish_episode_log(self) -> dict[str, torch.Tensor]:
+        """The window's per-term episode means and `step_log()`, as device scalars, and a fresh window.
+
+        rsl-rl averages every `extras["log"]` entry it sees in an iteration, so the window mean is published once
+        per `cfg.env.log_interval` steps (no host sync to ask whether an env finished), outside the captured step.
+        """
         log = self.step_log()
         per_term = self._finished / self._finished_count.clamp(min=1.0) / self.cfg.env.episode_length_s
         for i, name in enumerate(self.reward_names):
@@ -493,10 +497,11 @@ class Humanoid(BaseTask):
         self._nonfinite_resets_since_log.zero_()
         self._finished.zero_()
         self._finished_count.zero_()
-        self.extras["log"] = log
+        return log
 
     def step_log(self) -> dict[str, torch.Tensor]:
-        """Hook: device scalars published once per `cfg.env.log_interval` steps (a snapshot of that step)."""
+        """Hook: device scalars published once per `cfg.env.log_interval` steps (a snapshot at the end of that step,
+        after its resets)."""
         return {}
 
     # ------------------------------------------------------------------------------------------ checkpoints

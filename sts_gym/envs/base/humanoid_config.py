@@ -100,7 +100,11 @@ class HumanoidCfg(BaseConfig):
         substeps = 10  # policy at 1 / (dt * substeps) = 50 Hz
         nconmax = 48
         njmax = 192
-        use_cuda_graph = True
+        use_cuda_graph = True  # MuJoCo Warp on CUDA: the physics substeps as one graph
+        # MuJoCo Warp on CUDA: the whole device part of env.step (PD targets, assist, physics, rewards, curriculum,
+        # resets, observations) as one graph, after a few eager steps; off, or on CPU / MuJoCo C: eager.
+        capture_env_step = False
+        capture_warmup_steps = 3
         overflow_check_interval = 24  # control steps between host-side buffer checks
 
 

@@ -1,0 +1,179 @@
+"""What capturing the env step as one CUDA graph relies on, checked on the CPU (where torch cannot capture):
+
+* the device part of the step changes no plain attribute (under capture it would change once);
+* every object whose tensors the step rebinds is a state owner `StepGraph` keeps in place;
+* keeping the state in place (`StateBinding.restore` after every step, as the graph does) changes no number of the
+  trajectory and leaves every state tensor the one it was;
+* what changes the graph's inputs between steps (a reset, an evaluation mode, a step observer) changes the signature
+  it is checked against, so it is captured again;
+* on the CPU and on MuJoCo C the eager path is chosen, and joining a capture there is a clear error.
+The GPU side (captured vs eager trajectories, speed) is `benchmark.py --check-capture`.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import sts_gym.envs  # noqa: F401
+from sts_gym.envs.base.step_graph import HostStateChangedInCapture, StateBinding, StepGraph, state_owners
+from sts_gym.utils.cli import get_args
+from sts_gym.utils.task_registry import task_registry
+
+N = 6
+
+
+def make_env(task: str, backend: str = "warp", capture: bool = True):
+    cfg, _ = task_registry.get_cfgs(task)
+    cfg.env.log_interval = 4
+    cfg.sim.backend, cfg.sim.capture_env_step = backend, capture
+    cfg.env.episode_length_s = 0.1  # episodes end within a few steps: resets are part of every check
+    cfg.seed = 3
+    env, _ = task_registry.make_env(task, args=get_args(["--num_envs", str(N), "--device", "cpu"]), env_cfg=cfg)
+    env.reset()
+    return env
+
+
+def actions(steps: int) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(5)
+    return [torch.randn(N, 29, generator=g) for _ in range(steps)]
+
+
+def step_kept_in_place(env, a: torch.Tensor):
+    """One env.step whose device part is followed by `StateBinding.restore`, as inside the captured graph."""
+    binding = StateBinding(state_owners(env), env.host_step_attributes)
+    env.step_body(a)
+    binding.restore()
+    binding.check_host_unchanged()
+    env.common_step_counter += 1
+    env.host_step()
+    return binding
+
+
+@pytest.mark.parametrize("task", ["g1_sts", "g1_stand"])
+def test_keeping_state_in_place_changes_no_number_and_no_tensor_identity(task):
+    plain, kept = make_env(task), make_env(task)
+    ends = 0
+    for i, a in enumerate(actions(12)):
+        torch.manual_seed(100 + i)  # the resets draw the same poses in both
+        obs, rew, done, extras = plain.step(a)
+        torch.manual_seed(100 + i)
+        binding = step_kept_in_place(kept, a)
+        assert all(getattr(o, k) is v for o, k, v in binding.tensors), "a state tensor was not kept in place"
+        torch.testing.assert_close(kept.obs["policy"], obs["policy"], rtol=0, atol=0)
+        torch.testing.assert_close(kept.obs["critic"], obs["critic"], rtol=0, atol=0)
+        torch.testing.assert_close(kept.rew_buf, rew, rtol=0, atol=0)
+        assert torch.equal(kept.reset_buf, done)
+        assert kept.extras["log"].keys() == extras["log"].keys()
+        for k, v in extras["log"].items():
+            torch.testing.assert_close(kept.extras["log"][k], v, rtol=0, atol=0)
+        ends += int(done.sum())
+    assert ends > 0, "no episode ended: the resets were not checked"
+
+
+@pytest.mark.parametrize("task", ["g1_sts", "g1_stand"])
+def test_the_state_owners_hold_every_tensor_the_step_rebinds(task):
+    """Walk far deeper than `state_owners` does, into any module: no object outside the owners rebinds a tensor."""
+    env = make_env(task)
+    env.step(actions(1)[0])
+    owners = {id(o) for o in state_owners(env)}
+    everything = state_owners(env, package="", depth=6)
+    others = [o for o in everything if id(o) not in owners and not isinstance(o, torch.Tensor)]
+    before = [(o, k, v) for o in others for k, v in vars(o).items() if isinstance(v, torch.Tensor)]
+    for a in actions(5):
+        env.step(a)
+    moved = [f"{type(o).__name__}.{k}" for o, k, v in before if getattr(o, k, None) is not v]
+    assert not moved, f"tensors rebound outside the state owners: {moved}"
+
+
+def test_a_step_body_that_changes_a_plain_attribute_is_refused():
+    env = make_env("g1_sts")
+    binding = StateBinding(state_owners(env), env.host_step_attributes)
+    env.step_body(actions(1)[0])
+    env.common_step_counter += 1  # a host attribute: allowed
+    binding.check_host_unchanged()
+    env.curriculum.frozen = True
+    with pytest.raises(HostStateChangedInCapture, match=r"AssistCurriculum\.frozen from False to True"):
+        binding.check_host_unchanged()
+
+
+class _Holder:
+    def __init__(self):
+        self.a = torch.zeros(3)
+        self.b = self.a
+
+
+def test_restore_copies_rebound_values_back_and_refuses_what_cannot_be_kept():
+    h = _Holder()
+    old_a = h.a
+    binding = StateBinding([h])
+    h.a, h.b = torch.ones(3), torch.ones(3)
+    with pytest.raises(RuntimeError, match=r"_Holder\.b shared its tensor with _Holder\.a"):
+        binding.restore()
+
+    h = _Holder()
+    old_a = h.a
+    binding = StateBinding([h])
+    new = torch.full((3,), 2.0)
+    h.a = h.b = new
+    assert binding.restore() == ["_Holder.a", "_Holder.b"]
+    assert h.a is old_a and h.b is old_a and torch.equal(old_a, new)
+
+    binding = StateBinding([h])
+    h.a = torch.zeros(4)
+    with pytest.raises(RuntimeError, match=r"_Holder\.a was \(3,\) torch.float32 before the step and \(4,\)"):
+        binding.restore()
+
+
+def test_a_new_value_that_is_another_state_tensor_is_read_before_it_is_overwritten():
+    class Swap:
+        def __init__(self):
+            self.x, self.y = torch.tensor([1.0]), torch.tensor([2.0])
+
+    s = Swap()
+    x, y = s.x, s.y
+    binding = StateBinding([s])
+    s.x, s.y = s.y, s.x
+    binding.restore()
+    assert s.x is x and s.y is y and float(x) == 2.0 and float(y) == 1.0
+
+
+def test_what_changes_a_graphs_inputs_changes_its_signature():
+    env = make_env("g1_sts")
+    env.step(actions(1)[0])
+
+    def signature():
+        return StateBinding(state_owners(env), env.host_step_attributes).signature()
+
+    env.step_graph = StepGraph(env.step_body, lambda: state_owners(env), env.sim.join_capture)
+    first = signature()
+    env.common_step_counter += 7  # the host part's counter does not count
+    env.step_graph.eager_calls += 1  # nor the graph's own bookkeeping
+    env.extras = {"log": {}}  # nor a new extras dict
+    assert signature() == first
+    env.reset()  # rebinds state tensors
+    second = signature()
+    assert second != first
+    env.set_evaluation_mode(lanes=torch.zeros(N, dtype=torch.long))  # flags and a lane tensor
+    assert signature() != second
+    owners_before = len(state_owners(env))
+
+    class Observer:
+        def __init__(self):
+            self.seen = torch.zeros(())
+
+        def record(self, env):
+            self.seen += 1
+
+    third = signature()
+    env.step_observers.append(Observer().record)
+    assert len(state_owners(env)) == owners_before + 1 and signature() != third
+
+
+@pytest.mark.parametrize("backend", ["warp", "mujoco"])
+def test_on_the_cpu_and_on_mujoco_c_the_step_is_eager(backend):
+    env = make_env("g1_sts", backend=backend, capture=True)
+    assert env.step_graph is None and not env.sim.supports_step_capture
+    with pytest.raises(RuntimeError, match="cannot join a CUDA graph capture|needs a CUDA device"):
+        with env.sim.join_capture():
+            pass
