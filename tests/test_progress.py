@@ -68,6 +68,7 @@ def _fake_size_run(cmd, **kwargs) -> subprocess.CompletedProcess:
     """benchmark.py's child process for one size, answered at once."""
     n = int(cmd[cmd.index("--num-envs") + 1])
     row = {"num_envs": n, "bare_steps_per_s": 2.0 * n, "vecenv_steps_per_s": float(n), "vecenv_over_bare": 0.5,
+           "vecenv_eager_steps_per_s": float(n), "train_eager_steps_per_s": 0.5 * n, "captured": False,
            "bare_ppo_steps_per_s": 1.0 * n, "train_steps_per_s": 0.5 * n, "train_over_bare_ppo": 0.5,
            "gpu_mem_total_mib": None, "stage_ms": {"sim.step": 1.0},
            "torch_ops_per_step": {"total": 3.0, **{stage: 1.0 for stage in benchmark.STAGES}}}

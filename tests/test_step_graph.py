@@ -177,3 +177,41 @@ def test_on_the_cpu_and_on_mujoco_c_the_step_is_eager(backend):
     with pytest.raises(RuntimeError, match="cannot join a CUDA graph capture|needs a CUDA device"):
         with env.sim.join_capture():
             pass
+
+
+@pytest.mark.parametrize("task", ["g1_sts", "g1_stand"])
+def test_the_evaluators_recorders_can_run_inside_the_captured_step(task):
+    """The trial recorder (with traces) and the push-sweep recorder, as step observers: recording changes no plain
+    attribute and, kept in place, records the same numbers as eagerly."""
+    from sts_gym.eval.push_sweep import PushTrials
+    from sts_gym.eval.trials import Protocol, TrialAccumulator
+
+    def recorder(env):
+        if task == "g1_stand":
+            return PushTrials(env)
+        return TrialAccumulator(env, Protocol(steps=8), trace_envs=torch.tensor([0, 2]))
+
+    envs, recorders = [make_env(task), make_env(task)], []
+    for env in envs:
+        env.set_evaluation_mode()
+        torch.manual_seed(99)
+        env.reset()
+        recorders.append(recorder(env))
+        env.step_observers.append(recorders[-1].record)
+    plain, kept = envs
+    for i, a in enumerate(actions(8)):
+        torch.manual_seed(100 + i)
+        plain.step(a)
+        torch.manual_seed(100 + i)
+        step_kept_in_place(kept, a)  # raises if recording changed a plain attribute
+    rp, rk = recorders
+    assert rp.t == rk.t == 8
+    for name, v in vars(rp).items():
+        if isinstance(v, torch.Tensor):
+            assert torch.equal(v, getattr(rk, name)), name
+    if task == "g1_sts":
+        trace_p, trace_k = rp.stacked_trace(), rk.stacked_trace()
+        assert trace_p.keys() == trace_k.keys() and trace_p["head_height"].shape == (8, 2)
+        for k in trace_p:
+            assert torch.equal(trace_p[k], trace_k[k]), k
+        assert (trace_p["head_height"][1:] != trace_p["head_height"][:-1]).any(), "every row of the trace is one step"

@@ -106,7 +106,7 @@ class PushTrials:
     def __init__(self, env: Any):
         n, dev = env.num_envs, env.device
         self.dt = float(env.dt)
-        self.t = 0  # control steps recorded
+        self.step_index = torch.zeros((), dtype=torch.long, device=dev)  # control steps recorded (on the device)
         self.active = torch.ones(n, dtype=torch.bool, device=dev)  # not ended before the current step
         self.fell = torch.zeros(n, dtype=torch.bool, device=dev)
         self.steps = torch.zeros(n, dtype=torch.long, device=dev)  # the trial's steps, its last one included
@@ -123,7 +123,12 @@ class PushTrials:
         self.steps += act.long()
         self.fell |= act & env.terminated_buf
         self.active = act & ~env.reset_buf
-        self.t += 1
+        self.step_index += 1
+
+    @property
+    def t(self) -> int:
+        """Control steps recorded so far (one host sync)."""
+        return int(self.step_index)
 
     @property
     def all_finished(self) -> Tensor:

@@ -69,7 +69,9 @@ class TrialAccumulator:
         self.num_envs = n
         self.final_steps = min(int(round(protocol.final_window_s / self.dt)), protocol.steps)
         self.energy_steps = int(round(protocol.energy_window_s / self.dt))
-        self.t = 0  # control steps recorded so far (every trial starts at step 0 together)
+        # Control steps recorded so far (every trial starts at step 0 together): a device counter, so that `record`
+        # changes no host state and can run inside the captured env step.
+        self.step_index = torch.zeros((), dtype=torch.long, device=dev)
         zeros = lambda dtype=torch.float32: torch.zeros(n, dtype=dtype, device=dev)  # noqa: E731
         self.active = torch.ones(n, dtype=torch.bool, device=dev)  # not finished before the current step
         self.terminated = zeros(torch.bool)
@@ -80,7 +82,16 @@ class TrialAccumulator:
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
         self.trace_envs = None if trace_envs is None else torch.as_tensor(trace_envs, device=dev).long()
-        self.trace: dict[str, list[Tensor]] = {k: [] for k in TRACE_KEYS} if self.trace_envs is not None else {}
+        # (protocol.steps, K, ...) per key, written at row step_index (no list grows inside the step).
+        self.trace: dict[str, Tensor] = {}
+        if self.trace_envs is not None:
+            first = self._trace_values(env)
+            self.trace = {k: v.new_zeros((protocol.steps, *v.shape)) for k, v in first.items()}
+
+    @property
+    def t(self) -> int:
+        """Control steps recorded so far (one host sync)."""
+        return int(self.step_index)
 
     def record(self, env) -> None:
         """One control step; called with the post-physics, pre-reset state of every env."""
@@ -93,14 +104,14 @@ class TrialAccumulator:
         s["dof_jitter"] += m * (q - self.q_prev).abs().sum(dim=1)
         s["S_tau"] += m * (env.torques_cmd.abs() <= env.torque_limits).all(dim=1).float()
         s["S_q"] += m * ((q >= env.q_low) & (q <= env.q_high)).all(dim=1).float()
-        if self.t < self.energy_steps:
-            s["energy_J"] += m * (env.applied_torques * env.dof_vel).abs().sum(dim=1) * self.dt
+        in_energy_window = (self.step_index < self.energy_steps).float()
+        s["energy_J"] += in_energy_window * m * (env.applied_torques * env.dof_vel).abs().sum(dim=1) * self.dt
         cp = capture_point(env.com, env.com_vel)
         inside = point_in_support_polygon(cp, env.touch_pos[:, :8, :2], env.foot_corner_contact)
         s["capture_inside"] += m * inside.float()
         head = env.head_height
         reached = act & (head >= p.head_gate) & (self.first_stand < 0)
-        self.first_stand.masked_fill_(reached, self.t)
+        self.first_stand.copy_(torch.where(reached, self.step_index, self.first_stand))
         balanced = (
             (head > p.head_gate)
             & (torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
@@ -115,9 +126,14 @@ class TrialAccumulator:
         self.terminated |= act & env.terminated_buf
         self.timed_out |= act & env.time_out_buf & ~env.terminated_buf
         self.active = act & ~env.reset_buf
-        self.t += 1
+        self.step_index += 1
 
     def _trace(self, env) -> None:
+        row = self.step_index.view(1)
+        for k, v in self._trace_values(env).items():
+            self.trace[k].index_copy_(0, row, v.unsqueeze(0))
+
+    def _trace_values(self, env) -> dict[str, Tensor]:
         i = self.trace_envs
         values = {
             "qpos": env.sim.qpos, "dof_pos": env.dof_pos, "dof_vel": env.dof_vel, "actions": env.actions,
@@ -126,8 +142,7 @@ class TrialAccumulator:
             "touch_pos": env.touch_pos, "foot_corner_contact": env.foot_corner_contact, "cop": env.cop,
             "hull_centroid": env.hull_centroid, "alive": self.active,  # alive: this step belongs to the trial
         }
-        for k, v in values.items():
-            self.trace[k].append(v[i].clone())
+        return {k: v[i] for k, v in values.items()}
 
     @property
     def all_finished(self) -> Tensor:
@@ -147,8 +162,9 @@ class TrialAccumulator:
         return out
 
     def stacked_trace(self) -> dict[str, Tensor]:
-        """(T, K, ...) time series of the traced envs (empty dict if none)."""
-        return {k: torch.stack(v) for k, v in self.trace.items() if v}
+        """(T, K, ...) time series of the traced envs over the T steps recorded (empty dict if none)."""
+        t = self.t
+        return {k: v[:t] for k, v in self.trace.items()} if t else {}
 
 
 class StepRecorder(typing.Protocol):

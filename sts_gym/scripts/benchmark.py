@@ -2,12 +2,16 @@
 
     python sts_gym/scripts/benchmark.py                       # CUDA: 1024 4096 8192 16384; CPU: 4 16
     python sts_gym/scripts/benchmark.py --num-envs 4096 8192 --out bench.json
+    python sts_gym/scripts/benchmark.py --num-envs 4096 --check-capture   # + captured vs eager trajectories
 
 Prints a table and writes JSON. Columns (control steps per second = env-steps/s, 50 Hz, 10 substeps):
   (a) bare        mujoco_warp stepping of our scene from seated starts, the 10 substeps in one CUDA graph
-  (b) vecenv      our VecEnv.step: PD targets, assist, observations, rewards, COP, curriculum, resets
+  (b) vecenv      our VecEnv.step: PD targets, assist, observations, rewards, COP, curriculum, resets; on CUDA the
+                  device part captured whole (cfg.sim.capture_env_step), with the eager path beside it
   (a)+ppo         bare stepping + trivial obs/reward + rsl-rl PPO (collection + update): the upper bound for (c)
-  (c) train       a full rsl-rl PPO iteration on our env (collection + update)
+  (c) train       a full rsl-rl PPO iteration on our env (collection + update), captured and eager
+--check-capture steps a captured and an eager env side by side from the same seed with the same actions and
+reports the largest difference of observations and rewards over the envs neither reset (resets draw random poses).
 Warm-up excluded, synchronised timing, medians of repeats; the card's name and GPU memory are recorded, and
 the milliseconds per step of each stage of VecEnv.step (synchronised around each stage) and its torch operators per
 step (non-view aten ops: on CUDA about one kernel launch each, the measure of a launch-bound step on any device) are
@@ -30,6 +34,7 @@ from typing import Any
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from sts_gym.envs.base.step_graph import eager_step
 from sts_gym.utils.progress import progress_bar
 
 
@@ -124,6 +129,47 @@ def stage_op_counts(env, actions: torch.Tensor, steps: int) -> dict[str, float]:
     return {k: statistics.median(v) if v else 0.0 for k, v in counts.items()}
 
 
+def _make_env(num_envs: int, device: str, capture: bool, seed: int | None = None):
+    import sts_gym.envs  # noqa: F401
+    from sts_gym.utils.cli import get_args
+    from sts_gym.utils.task_registry import task_registry
+
+    argv = ["--num_envs", str(num_envs), "--device", device, "--headless", "--set", f"sim.capture_env_step={capture}"]
+    args = get_args(argv + ([] if seed is None else ["--seed", str(seed)]))
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    return env, args
+
+
+def capture_agreement(num_envs: int, device: str, steps: int = 60, seed: int = 7) -> dict:
+    """A captured and an eager env from the same seed, stepped with the same random actions: the largest absolute
+    difference of policy and critic observations and rewards over the envs neither path has reset yet, and the
+    number of steps whose dones differ in any env."""
+    captured, _ = _make_env(num_envs, device, True, seed)
+    eager, _ = _make_env(num_envs, device, False, seed)
+    if captured.step_graph is None:
+        raise SystemExit(f"--check-capture: the env step is not captured on {device} (MuJoCo Warp on CUDA only)")
+    for env in (captured, eager):
+        env.reset()
+    g = torch.Generator(device=captured.device).manual_seed(seed)
+    out = {"steps": steps, "policy_obs": 0.0, "critic_obs": 0.0, "reward": 0.0, "done_mismatch_steps": 0}
+    ever_reset = torch.zeros(num_envs, dtype=torch.bool, device=captured.device)
+    for _ in range(steps):
+        a = torch.rand(num_envs, captured.num_actions, device=captured.device, generator=g) * 2 - 1
+        oc, rc, dc, _ = captured.step(a)
+        oe, re, de, _ = eager.step(a)
+        ever_reset |= dc | de
+        keep = ~ever_reset
+        for key, x, y in (("policy_obs", oc["policy"], oe["policy"]), ("critic_obs", oc["critic"], oe["critic"]),
+                          ("reward", rc.unsqueeze(1), re.unsqueeze(1))):
+            diff = (x - y).abs()[keep]
+            out[key] = max(out[key], float(diff.max()) if diff.numel() else 0.0)
+        out["done_mismatch_steps"] += int(bool((dc != de).any()))
+    out["envs_compared"] = int((~ever_reset).sum())
+    out["captures"], out["replays"] = captured.step_graph.captures, captured.step_graph.replays
+    out["rebound_state_tensors"] = len(captured.step_graph.rebound)
+    return out
+
+
 def _gpu_used_mib(device: str) -> float | None:
     if not device.startswith("cuda"):
         return None
@@ -168,12 +214,10 @@ def _ppo_rate(runner, iterations: int, num_envs: int, steps_per_env: int, device
 
 
 def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations: int) -> dict:
-    import sts_gym.envs  # noqa: F401
-    from sts_gym.utils.cli import get_args
     from sts_gym.utils.task_registry import task_registry
 
-    args = get_args(["--num_envs", str(num_envs), "--device", device, "--headless"])
-    env, _ = task_registry.make_env("g1_sts", args=args)
+    env, args = _make_env(num_envs, device, capture=True)
+    captured = env.step_graph is not None
     _, train_cfg = task_registry.get_cfgs("g1_sts")
     spe = train_cfg.runner.num_steps_per_env
     mem0 = _gpu_used_mib(device)
@@ -193,10 +237,13 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     actions = torch.rand(num_envs, env.num_actions, device=env.device) * 2 - 1
     for _ in range(3):
         env.step(actions)
+    out["captured"] = captured
     out["vecenv_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
     out["gpu_mem_env_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
-    out["stage_ms"] = stage_profile(env, actions, max(3, steps // 4))
-    out["torch_ops_per_step"] = stage_op_counts(env, actions, 3)
+    with eager_step(env):
+        out["vecenv_eager_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
+        out["stage_ms"] = stage_profile(env, actions, max(3, steps // 4))
+        out["torch_ops_per_step"] = stage_op_counts(env, actions, 3)
 
     # (a)+PPO and (c) with rsl-rl's runner, no logging
     bare = _BareEnv(env)
@@ -206,6 +253,8 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     _, train_cfg = task_registry.get_cfgs("g1_sts")
     runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
     out["train_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
+    with eager_step(env):
+        out["train_eager_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
     out["gpu_mem_total_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
     out["vecenv_over_bare"] = out["vecenv_steps_per_s"] / out["bare_steps_per_s"]
     out["train_over_bare_ppo"] = out["train_steps_per_s"] / out["bare_ppo_steps_per_s"]
@@ -214,13 +263,16 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
 
 
 def _table(rows: list[dict]) -> str:
-    head = "| num_envs | (a) bare | (b) VecEnv | (b)/(a) | (a)+PPO | (c) train | (c)/((a)+PPO) | GPU MiB |"
-    lines = [head, "|" + "---|" * 8]
+    head = ("| num_envs | (a) bare | (b) VecEnv | (b) eager | (b)/(a) | (a)+PPO | (c) train | (c) eager | "
+            "(c)/((a)+PPO) | GPU MiB |")
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         mem = r.get("gpu_mem_total_mib")
+        mark = "" if r.get("captured") else " (eager)"
         lines.append(
-            f"| {r['num_envs']} | {r['bare_steps_per_s']:,.0f} | {r['vecenv_steps_per_s']:,.0f} | "
-            f"{r['vecenv_over_bare']:.2f} | {r['bare_ppo_steps_per_s']:,.0f} | {r['train_steps_per_s']:,.0f} | "
+            f"| {r['num_envs']} | {r['bare_steps_per_s']:,.0f} | {r['vecenv_steps_per_s']:,.0f}{mark} | "
+            f"{r['vecenv_eager_steps_per_s']:,.0f} | {r['vecenv_over_bare']:.2f} | {r['bare_ppo_steps_per_s']:,.0f} | "
+            f"{r['train_steps_per_s']:,.0f}{mark} | {r['train_eager_steps_per_s']:,.0f} | "
             f"{r['train_over_bare_ppo']:.2f} | {'-' if mem is None else f'{mem:,.0f}'} |"
         )
     return "\n".join(lines)
@@ -233,6 +285,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=None, help="timed control steps per repeat")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--ppo-iterations", type=int, default=3)
+    p.add_argument("--check-capture", action="store_true",
+                   help="also step a captured and an eager env side by side and report their largest difference")
     p.add_argument("--out", type=Path, default=Path("benchmark.json"))
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar over the sizes (there is none unless stdout is a terminal)")
@@ -245,14 +299,20 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--num-envs must be positive")
     steps = a.steps or (100 if cuda else 5)
     if a.single:
-        print(json.dumps(measure(sizes[0], device, steps, a.repeats, a.ppo_iterations)))
+        row = measure(sizes[0], device, steps, a.repeats, a.ppo_iterations)
+        if a.check_capture:
+            row["capture_check"] = capture_agreement(sizes[0], device)
+        print(json.dumps(row))
         return
+    if a.check_capture and not cuda:
+        p.error("--check-capture needs a CUDA device: on the CPU the env step is never captured")
     rows = []
     with progress_bar(total=len(sizes), desc="benchmark", unit="size", show=False if a.no_progress else None) as bar:
         for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
             bar.set_postfix(num_envs=n)
             cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps",
                    str(steps), "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
+            cmd += ["--check-capture"] if a.check_capture else []
             res = subprocess.run(cmd, capture_output=True, text=True)
             if res.returncode != 0:
                 print(res.stdout[-2000:], res.stderr[-4000:], file=sys.stderr)
@@ -267,6 +327,12 @@ def main(argv: list[str] | None = None) -> None:
         ops = r["torch_ops_per_step"]
         print(f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
               + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES))
+        if "capture_check" in r:
+            c = r["capture_check"]
+            print(f"num_envs={r['num_envs']} captured vs eager over {c['steps']} steps ({c['envs_compared']} envs never "
+                  f"reset): max |diff| policy obs {c['policy_obs']:.3g}, critic obs {c['critic_obs']:.3g}, reward "
+                  f"{c['reward']:.3g}; steps with differing dones {c['done_mismatch_steps']}; {c['captures']} "
+                  f"capture(s), {c['rebound_state_tensors']} state tensors kept in place")
     best = max(rows, key=lambda r: r["train_steps_per_s"])
     report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
     a.out.write_text(json.dumps(report, indent=2))

@@ -19,7 +19,8 @@ graph would read tensors no one writes any more.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch
@@ -214,3 +215,14 @@ class StepGraph:
         binding.check_host_unchanged()
         self.graph, self.binding, self.signature = graph, binding, binding.signature()
         self.captures += 1
+
+
+@contextmanager
+def eager_step(env: Any) -> Iterator[None]:
+    """Within the block `env.step` runs eagerly (a benchmark's eager line, debugging); the captured graph is set
+    aside, and captured again after, since the eager steps rebind its inputs."""
+    graph, env.step_graph = env.step_graph, None
+    try:
+        yield
+    finally:
+        env.step_graph = graph
