@@ -213,10 +213,10 @@ def _ppo_rate(runner, iterations: int, num_envs: int, steps_per_env: int, device
     return num_envs * steps_per_env / statistics.median(times)
 
 
-def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations: int) -> dict:
+def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations: int, capture: bool = True) -> dict:
     from sts_gym.utils.task_registry import task_registry
 
-    env, args = _make_env(num_envs, device, capture=True)
+    env, args = _make_env(num_envs, device, capture=capture)
     captured = env.step_graph is not None
     _, train_cfg = task_registry.get_cfgs("g1_sts")
     spe = train_cfg.runner.num_steps_per_env
@@ -285,6 +285,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=None, help="timed control steps per repeat")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--ppo-iterations", type=int, default=3)
+    p.add_argument("--eager", action="store_true", help="do not capture the env step (both lines then time it eager)")
     p.add_argument("--check-capture", action="store_true",
                    help="also step a captured and an eager env side by side and report their largest difference")
     p.add_argument("--out", type=Path, default=Path("benchmark.json"))
@@ -299,20 +300,22 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--num-envs must be positive")
     steps = a.steps or (100 if cuda else 5)
     if a.single:
-        row = measure(sizes[0], device, steps, a.repeats, a.ppo_iterations)
+        row = measure(sizes[0], device, steps, a.repeats, a.ppo_iterations, capture=not a.eager)
         if a.check_capture:
             row["capture_check"] = capture_agreement(sizes[0], device)
         print(json.dumps(row))
         return
     if a.check_capture and not cuda:
         p.error("--check-capture needs a CUDA device: on the CPU the env step is never captured")
+    if a.check_capture and a.eager:
+        p.error("--check-capture compares the captured step with the eager one: leave out --eager")
     rows = []
     with progress_bar(total=len(sizes), desc="benchmark", unit="size", show=False if a.no_progress else None) as bar:
         for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
             bar.set_postfix(num_envs=n)
             cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps",
                    str(steps), "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
-            cmd += ["--check-capture"] if a.check_capture else []
+            cmd += (["--check-capture"] if a.check_capture else []) + (["--eager"] if a.eager else [])
             res = subprocess.run(cmd, capture_output=True, text=True)
             if res.returncode != 0:
                 print(res.stdout[-2000:], res.stderr[-4000:], file=sys.stderr)
