@@ -12,6 +12,8 @@ The GPU side (captured vs eager trajectories, speed) is `benchmark.py --check-ca
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
@@ -215,3 +217,85 @@ def test_the_evaluators_recorders_can_run_inside_the_captured_step(task):
         for k in trace_p:
             assert torch.equal(trace_p[k], trace_k[k]), k
         assert (trace_p["head_height"][1:] != trace_p["head_height"][:-1]).any(), "every row of the trace is one step"
+
+
+class _Toy:
+    def __init__(self):
+        self.x = torch.zeros(2)
+        self.flag = False
+
+
+@pytest.fixture
+def fake_cuda_capture(monkeypatch):
+    """torch.cuda's capture calls as no-ops, so StepGraph's capture logic runs on the CPU (the body then runs
+    for real while "recording", which a CUDA graph would not do)."""
+    from contextlib import nullcontext
+
+    monkeypatch.setattr(torch.cuda, "synchronize", lambda *a, **k: None)
+    monkeypatch.setattr(torch.cuda, "CUDAGraph", lambda: SimpleNamespace(replay=lambda: None))
+    monkeypatch.setattr(torch.cuda, "graph", lambda g: nullcontext())
+
+
+def _failing_join():
+    from contextlib import contextmanager
+
+    @contextmanager
+    def join():
+        yield
+        raise RuntimeError("Warp: this launch cannot be recorded")
+
+    return join
+
+
+def test_a_capture_that_fails_leaves_the_state_as_before_warns_and_steps_eagerly(fake_cuda_capture):
+    toy, calls = _Toy(), []
+
+    def body(a):
+        calls.append(1)
+        toy.x = toy.x + a
+
+    x0 = toy.x
+    graph = StepGraph(body, lambda: [toy], _failing_join(), warmup=1)
+    graph(torch.ones(2))  # eager warm-up
+    assert toy.x is not x0  # eager: rebound, as an eager step does
+    x1 = toy.x
+    with pytest.warns(RuntimeWarning, match="failed .*RuntimeError: Warp: this launch cannot be recorded.*eagerly"):
+        graph(torch.ones(2))
+    assert "cannot be recorded" in graph.failure and graph.graph is None and graph.captures == 0
+    assert len(calls) == 3  # warm-up, the failed recording, the same step run eagerly
+    graph(torch.ones(2))
+    assert len(calls) == 4 and toy.x is not x1  # eager from then on
+
+
+def test_a_body_that_changes_host_state_is_an_error_at_capture(fake_cuda_capture):
+    from contextlib import nullcontext
+
+    toy = _Toy()
+
+    def body(a):
+        toy.x = toy.x + a
+        toy.flag = not toy.flag
+
+    graph = StepGraph(body, lambda: [toy], nullcontext, warmup=1)
+    graph(torch.ones(2))
+    with pytest.raises(HostStateChangedInCapture, match=r"_Toy\.flag from True to False"):
+        graph(torch.ones(2))
+
+
+def test_a_graph_is_captured_again_when_its_inputs_change_and_refused_when_they_always_do(fake_cuda_capture):
+    from contextlib import nullcontext
+
+    toy = _Toy()
+    graph = StepGraph(lambda a: toy.x.add_(a), lambda: [toy], nullcontext, warmup=1, max_captures=3)
+    graph(torch.ones(2))
+    graph(torch.ones(2))
+    assert graph.captures == 1
+    graph(torch.ones(2))
+    assert graph.captures == 1 and graph.replays == 2  # nothing changed: replayed
+    toy.x = torch.zeros(2)  # rebound outside the step
+    graph(torch.ones(2))
+    assert graph.captures == 2 and graph.last_change == "attribute x"
+    with pytest.raises(RuntimeError, match=r"captured 3 times .* keeps changing its inputs \(last: attribute x\)"):
+        for _ in range(3):
+            toy.x = torch.zeros(2)
+            graph(torch.ones(2))

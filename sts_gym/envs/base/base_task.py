@@ -81,7 +81,8 @@ class BaseTask(VecEnv):
     # --------------------------------------------------------------------------------------------- VecEnv
     def get_observations(self) -> TensorDict:
         assert self.obs is not None
-        return self.obs
+        # Captured, self.obs is the graph's output, overwritten by the next step while rsl-rl still holds it.
+        return self.obs if self.step_graph is None else self.obs.clone()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         if actions.shape != (self.num_envs, self.num_actions):

@@ -19,6 +19,7 @@ graph would read tensors no one writes any more.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -81,6 +82,15 @@ class StateBinding:
             if id(old) in moves:
                 setattr(owner, name, old)
         return rebound
+
+    def rebind(self) -> None:
+        """Bind every recorded tensor and plain value again, copying nothing: after a capture that failed, of which
+        nothing ran, the recorded tensors still hold the state before the step."""
+        for owner, name, old in self.tensors:
+            setattr(owner, name, old)
+        by_id = {id(o): o for o in self.owners}
+        for i, k, v in self.plain:
+            setattr(by_id[i], k, v)
 
     def check_host_unchanged(self) -> None:
         """Raise HostStateChangedInCapture if the body changed a plain attribute of an owner (or added one)."""
@@ -152,6 +162,9 @@ class StepGraph:
     step changes (not inputs of the graph). The caller reads results from the owners' tensors. Before each replay the
     owners' `signature` is compared with the one at capture; when it changed, the step is captured again, and a
     graph captured again and again (`max_captures`) is an error naming what keeps changing.
+
+    A capture that fails (a CUDA or Warp error while recording) leaves the state as before the step, warns with the
+    error and steps eagerly from then on (`failure` says why); a body that changed host state is an error.
     """
 
     def __init__(self, body: Callable[[Tensor], None], owners: Callable[[], list[Any]], join_capture: Callable,
@@ -170,12 +183,16 @@ class StepGraph:
         self.replays = 0
         self.rebound: list[str] = []  # the attributes the last capture keeps in place ("Type.name")
         self.last_change = ""  # what made the last capture necessary
+        self.failure = ""  # why capturing failed, after which every step is eager
 
     def invalidate(self) -> None:
         """Drop the graph: the next call captures again (after what changed outside the step)."""
         self.graph, self.binding = None, None
 
     def __call__(self, actions: Tensor) -> None:
+        if self.failure:
+            self.body(actions)
+            return
         if self.graph is not None:
             if actions.shape == self.static_actions.shape and self.binding.signature() == self.signature:
                 self.static_actions.copy_(actions)
@@ -191,7 +208,9 @@ class StepGraph:
         if self.captures >= self.max_captures:
             raise RuntimeError(f"the env step was captured {self.captures} times in {self.replays} replays: something "
                                f"outside the step keeps changing its inputs (last: {self.last_change})")
-        self._capture(actions)
+        if not self._capture(actions):
+            self.body(actions)
+            return
         self.graph.replay()
         self.replays += 1
 
@@ -204,17 +223,27 @@ class StepGraph:
                 return f"attribute {name}"
         return "attributes added"
 
-    def _capture(self, actions: Tensor) -> None:
+    def _capture(self, actions: Tensor) -> bool:
+        """Record the body into a new graph; False (state as before, a warning) if recording failed."""
         torch.cuda.synchronize()
         self.static_actions = actions.detach().clone()
         binding = StateBinding(self.owners(), self.host_attributes)
         graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph), self.join_capture():
-            self.body(self.static_actions)
-            self.rebound = binding.restore()
+        try:
+            with torch.cuda.graph(graph), self.join_capture():
+                self.body(self.static_actions)
+                self.rebound = binding.restore()
+        except Exception as error:  # noqa: BLE001 - any failure to record: the eager step is still right
+            binding.rebind()
+            self.failure = f"{type(error).__name__}: {error}"
+            warnings.warn(f"capturing the env step as a CUDA graph failed ({self.failure}); every step runs eagerly "
+                          "from now on (set cfg.sim.capture_env_step = False to skip the attempt)", RuntimeWarning,
+                          stacklevel=3)
+            return False
         binding.check_host_unchanged()
         self.graph, self.binding, self.signature = graph, binding, binding.signature()
         self.captures += 1
+        return True
 
 
 @contextmanager
