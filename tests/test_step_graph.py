@@ -299,3 +299,58 @@ def test_a_graph_is_captured_again_when_its_inputs_change_and_refused_when_they_
         for _ in range(3):
             toy.x = torch.zeros(2)
             graph(torch.ones(2))
+
+
+class _ReplayInPlace(StepGraph):
+    """A CPU stand-in for a captured graph's memory: each "replay" runs the body, then leaves every result in the
+    tensors of the first replay (state through StateBinding, the observations copied into one TensorDict), the
+    way a CUDA graph overwrites its outputs. Python still runs each step, so only aliasing is emulated."""
+
+    def __init__(self, env):
+        super().__init__(env.step_body, lambda: state_owners(env), None, warmup=2,
+                         host_attributes=(*env.host_step_attributes, "obs"))
+        self.env, self.obs = env, None
+
+    def _capture(self, actions):
+        self.static_actions = actions.detach().clone()
+        self.binding = StateBinding(self.owners(), self.host_attributes)
+        self.graph = SimpleNamespace(replay=self._replay)
+        self.signature = self.binding.signature()
+        self.captures += 1
+        return True
+
+    def _replay(self):
+        binding = StateBinding(self.owners(), self.host_attributes)
+        self.body(self.static_actions)
+        binding.restore()
+        binding.check_host_unchanged()
+        if self.obs is None:
+            self.obs = self.env.obs
+        else:
+            self.obs.update_(self.env.obs)
+            self.env.obs = self.obs
+
+
+def test_training_on_graph_outputs_overwritten_in_place_learns_the_same_policy():
+    """rsl-rl keeps the observations it acted on while the env steps: a captured env must hand it copies (from
+    step() and from get_observations(), which a second learn() call reads after capture)."""
+    from sts_gym.utils.task_registry import task_registry as registry
+
+    def train(in_place: bool):
+        env = make_env("g1_sts", capture=False)
+        if in_place:
+            env.step_graph = _ReplayInPlace(env)
+        _, train_cfg = registry.get_cfgs("g1_sts")
+        train_cfg.runner.num_steps_per_env = 6
+        torch.manual_seed(11)
+        runner, _ = registry.make_alg_runner(env, args=get_args(["--device", "cpu", "--seed", "11"]),
+                                             train_cfg=train_cfg, log_root=None)
+        runner.learn(1)
+        runner.learn(1)
+        return env, runner.alg.actor.state_dict()
+
+    env, in_place = train(True)
+    assert env.step_graph.captures == 1 and env.step_graph.replays > 6
+    _, eager = train(False)
+    for k, v in eager.items():
+        torch.testing.assert_close(in_place[k], v, rtol=0, atol=0, msg=k)
