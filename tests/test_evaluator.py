@@ -56,7 +56,7 @@ def test_cli_writes_table3_json(cli_runs):
     assert proto["head_gate"] == pytest.approx(1.2706) and proto["final_window_steps"] == STEPS
     assert proto["energy_window_steps"] == 200 and proto["deterministic_policy"] is True
     assert proto["curriculum_state_in_checkpoint"] is True and 0.0 < proto["beta_max"] <= 1.0
-    assert data["backend"] == "warp" and data["device"] == "cpu" and data["steps_run"] <= STEPS
+    assert data["backend"] == "warp" and data["env_step"] == "eager" and data["device"] == "cpu" and data["steps_run"] <= STEPS
     assert set(data["summary"]["lanes"]) == {"0", "1"}
     for row in (*data["summary"]["lanes"].values(), data["summary"]["overall"]):
         assert set(metrics.METRIC_KEYS) <= set(row)

@@ -354,3 +354,13 @@ def test_training_on_graph_outputs_overwritten_in_place_learns_the_same_policy()
     _, eager = train(False)
     for k, v in eager.items():
         torch.testing.assert_close(in_place[k], v, rtol=0, atol=0, msg=k)
+
+
+def test_evaluations_say_how_the_env_stepped():
+    from sts_gym.eval.evaluator import env_step_mode
+
+    assert env_step_mode(SimpleNamespace(step_graph=None)) == "eager"
+    assert env_step_mode(SimpleNamespace(step_graph=SimpleNamespace(failure="", captures=0))) == "eager"
+    assert env_step_mode(SimpleNamespace(step_graph=SimpleNamespace(failure="", captures=1))) == "captured"
+    failed = SimpleNamespace(step_graph=SimpleNamespace(failure="RuntimeError: no", captures=0))
+    assert env_step_mode(failed) == "eager (capture failed: RuntimeError: no)"

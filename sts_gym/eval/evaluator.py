@@ -355,6 +355,17 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
     )
 
 
+def env_step_mode(env: Any) -> str:
+    """How the rollout stepped: "captured" (the env step replayed as one CUDA graph), "eager", or "eager (capture
+    failed: ...)"."""
+    graph = getattr(env, "step_graph", None)
+    if graph is None:
+        return "eager"
+    if graph.failure:
+        return f"eager (capture failed: {graph.failure})"
+    return "captured" if graph.captures else "eager"
+
+
 def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator,
           times: WallTimes) -> dict:
     """evaluation.json's fields other than the figures: what was run, on what, with which protocol, how long."""
@@ -366,6 +377,7 @@ def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, 
         "device": str(env.device),
         "device_name": device_name(env),
         "backend": request.backend,
+        "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
         "protocol": {
             **asdict(request.protocol),

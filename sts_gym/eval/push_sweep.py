@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from sts_gym.eval.evaluator import (RolloutRequest, build_rollout_env, device_name, load_checkpoint, on_cuda,
-                                    rollout_cfgs)
+from sts_gym.eval.evaluator import (RolloutRequest, build_rollout_env, device_name, env_step_mode, load_checkpoint,
+                                    on_cuda, rollout_cfgs)
 from sts_gym.eval.trials import roll_out
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.task_registry import task_registry
@@ -302,6 +302,7 @@ def _report(request: PushSweepRequest, env: Any, trials: PushTrials, force_index
         "device": str(env.device),
         "device_name": device_name(env),
         "backend": request.backend,
+        "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
         "protocol": {
             "forces_N": list(request.forces),

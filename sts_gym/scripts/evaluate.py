@@ -170,7 +170,8 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     print(result.markdown(name))
     w = result.meta["wall_time_s"]
     print(f"[evaluate] {result.meta['protocol']['num_trials']} trials x {result.meta['steps_run']} steps on "
-          f"{result.meta['device']} ({args.backend}): rollout {w['rollout']:.1f} s, total {w['total']:.1f} s")
+          f"{result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout {w['rollout']:.1f} s, "
+          f"total {w['total']:.1f} s")
     return _written(js, md, files)
 
 
@@ -189,7 +190,8 @@ def sweep_pushes(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     print(result.markdown())
     p, w = result.meta["protocol"], result.meta["wall_time_s"]
     print(f"[evaluate] {p['num_trials']} trials ({len(forces)} forces x {resets}) x {result.meta['steps_run']} "
-          f"steps on {result.meta['device']} ({args.backend}): rollout {w['rollout']:.1f} s, total {w['total']:.1f} s")
+          f"steps on {result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout "
+          f"{w['rollout']:.1f} s, total {w['total']:.1f} s")
     return _written(js, md, {"json": str(js), "markdown": str(md)})
 
 
