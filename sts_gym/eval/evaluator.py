@@ -366,19 +366,26 @@ def env_step_mode(env: Any) -> str:
     return "captured" if graph.captures else "eager"
 
 
-def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator,
-          times: WallTimes) -> dict:
-    """evaluation.json's fields other than the figures: what was run, on what, with which protocol, how long."""
-    env_state = policy.curriculum_state_in_checkpoint
+def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
+    """The fields an evaluation file of any protocol opens with: the checkpoint, the machine, how the env stepped."""
     return {
         "task": request.task,
         "checkpoint": str(request.checkpoint),
-        "checkpoint_iteration": policy.iteration,
+        "checkpoint_iteration": iteration,
         "device": str(env.device),
         "device_name": device_name(env),
         "backend": request.backend,
         "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
+    }
+
+
+def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator,
+          times: WallTimes) -> dict:
+    """evaluation.json's fields other than the figures: what was run, on what, with which protocol, how long."""
+    env_state = policy.curriculum_state_in_checkpoint
+    return {
+        **run_meta(request, env, policy.iteration),
         "protocol": {
             **asdict(request.protocol),
             "lanes": num_lanes,

@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from sts_gym.eval.evaluator import (RolloutRequest, build_rollout_env, device_name, env_step_mode, load_checkpoint,
-                                    on_cuda, rollout_cfgs)
+from sts_gym.eval.evaluator import (RolloutRequest, build_rollout_env, load_checkpoint, on_cuda, rollout_cfgs,
+                                    run_meta)
 from sts_gym.eval.trials import roll_out
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.task_registry import task_registry
@@ -296,14 +296,7 @@ def _report(request: PushSweepRequest, env: Any, trials: PushTrials, force_index
         notes.append(f"No push comes within the rollout: it is shorter than the first push's earliest time "
                      f"({push.interval_s[0]:g} s).")
     meta = {
-        "task": request.task,
-        "checkpoint": str(request.checkpoint),
-        "checkpoint_iteration": iteration,
-        "device": str(env.device),
-        "device_name": device_name(env),
-        "backend": request.backend,
-        "env_step": env_step_mode(env),
-        "seed": int(env.cfg.seed),
+        **run_meta(request, env, iteration),
         "protocol": {
             "forces_N": list(request.forces),
             "resets_per_force": request.resets,
