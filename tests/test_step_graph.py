@@ -107,7 +107,6 @@ class _Holder:
 
 def test_restore_copies_rebound_values_back_and_refuses_what_cannot_be_kept():
     h = _Holder()
-    old_a = h.a
     binding = StateBinding([h])
     h.a, h.b = torch.ones(3), torch.ones(3)
     with pytest.raises(RuntimeError, match=r"_Holder\.b shared its tensor with _Holder\.a"):

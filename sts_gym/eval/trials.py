@@ -53,12 +53,6 @@ class Protocol:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
 
 
-TRACE_KEYS = (
-    "qpos", "dof_pos", "dof_vel", "actions", "torques_cmd", "applied_torques", "head_height", "com", "com_vel",
-    "trunk_tilt", "touch_force", "touch_pos", "foot_corner_contact", "cop", "hull_centroid", "alive",
-)
-
-
 class TrialAccumulator:
     """Per-trial running sums on the device; optionally the full time series of a few envs (`trace_envs`)."""
 
