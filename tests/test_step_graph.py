@@ -6,6 +6,9 @@
   trajectory and leaves every state tensor the one it was;
 * what changes the graph's inputs between steps (a reset, an evaluation mode, a step observer) changes the signature
   it is checked against, so it is captured again;
+* no host data enters the step (a Python list or array as an index, a boolean-mask index, a tensor made from host
+  values or on the host, a value read back): on CUDA each is a copy or a sync, which a capture refuses;
+* a capture that fails falls back to the eager step on a real env, whose owners include frozen dataclasses;
 * on the CPU and on MuJoCo C the eager path is chosen, and joining a capture there is a clear error.
 The GPU side (captured vs eager trajectories, speed) is `benchmark.py --check-capture`.
 """
@@ -171,6 +174,102 @@ def test_what_changes_a_graphs_inputs_changes_its_signature():
     assert len(state_owners(env)) == owners_before + 1 and signature() != third
 
 
+class HostDataWatch:
+    """Records, by file and line of sts_gym code, what would move data between host and device if the same code
+    ran on CUDA: indexing with a Python sequence, an array or a boolean mask; a tensor made from host values
+    (torch.tensor, as_tensor, from_numpy) or made without a device (on the host); a value read back (item, tolist,
+    bool/int/float of a tensor, cpu, numpy, nonzero, masked_select, unique)."""
+
+    FACTORIES = ("zeros", "ones", "empty", "full", "arange", "linspace", "eye", "rand", "randn", "randint")
+    READS = ("item", "tolist", "__bool__", "__float__", "__int__", "cpu", "numpy", "nonzero", "masked_select",
+             "unique")
+
+    def __init__(self):
+        self.sites: dict[str, str] = {}
+        self._saved: list[tuple[object, str, object]] = []
+
+    def _note(self, what: str) -> None:
+        import traceback
+
+        frames = [f for f in traceback.extract_stack()[:-2] if "/sts_gym/" in f.filename.replace("\\", "/")]
+        if frames:
+            f = frames[-1]
+            self.sites.setdefault(f"{f.filename.rsplit('sts_gym', 1)[-1]}:{f.lineno}", f"{what}: {f.line}")
+
+    def _patch(self, owner, name, make):
+        original = getattr(owner, name)
+        self._saved.append((owner, name, original))
+        setattr(owner, name, make(original))
+
+    @staticmethod
+    def _host_index(index) -> bool:
+        import numpy as np
+
+        items = index if isinstance(index, tuple) else (index,)
+        return any(isinstance(i, (list, tuple, np.ndarray)) or (isinstance(i, torch.Tensor) and i.dtype == torch.bool)
+                   for i in items)
+
+    def __enter__(self):
+        watch = self
+
+        def indexing(original, what):
+            def wrapped(t, index, *rest):
+                if watch._host_index(index):
+                    watch._note(what)
+                return original(t, index, *rest)
+            return wrapped
+
+        def call(what, check=lambda args, kwargs: True):
+            def make(original):
+                def wrapped(*args, **kwargs):
+                    if check(args, kwargs):
+                        watch._note(what)
+                    return original(*args, **kwargs)
+                return wrapped
+            return make
+
+        self._patch(torch.Tensor, "__getitem__", lambda o: indexing(o, "index from the host"))
+        self._patch(torch.Tensor, "__setitem__", lambda o: indexing(o, "index from the host"))
+        for name in ("tensor", "as_tensor", "from_numpy"):
+            self._patch(torch, name, call(f"torch.{name}"))
+        for name in self.FACTORIES:
+            self._patch(torch, name, call(f"torch.{name} without a device", lambda a, k: "device" not in k))
+        for name in self.READS:
+            self._patch(torch.Tensor, name, call(f"read back ({name})"))
+        return self
+
+    def __exit__(self, *exc):
+        for owner, name, original in reversed(self._saved):
+            setattr(owner, name, original)
+
+
+@pytest.mark.parametrize("task", task_registry.task_names)
+def test_no_host_data_enters_the_step(task):
+    """The device part of the step, resets and the evaluator's recorder included, on every registered task: a
+    capture on CUDA refuses a host-to-device copy (the first GPU run of the captured step failed on
+    `xquat[:, self.foot_bodies]` with a list of body ids) and any read back."""
+    from sts_gym.eval.push_sweep import PUSH_OPTION, PushTrials
+    from sts_gym.eval.trials import Protocol, TrialAccumulator
+
+    env = make_env(task)
+    env.set_evaluation_mode()
+    env.reset()
+    if PUSH_OPTION in env.evaluation_options:
+        recorder = PushTrials(env)
+    else:
+        recorder = TrialAccumulator(env, Protocol(steps=10), trace_envs=torch.tensor([0, 2]))
+    env.step_observers.append(recorder.record)
+    steps = actions(10)
+    env.step(steps[0])  # the first step runs eagerly before any capture (warm-up), and may set things up
+    resets = []
+    with HostDataWatch() as watch:
+        for a in steps[1:]:
+            env.step_body(a)
+            resets.append(env.reset_buf.clone())
+    assert torch.stack(resets).any(), "no env reset in the watched steps: the reset path went unchecked"
+    assert not watch.sites, "host data in the step:\n" + "\n".join(f"{k} {v}" for k, v in watch.sites.items())
+
+
 @pytest.mark.parametrize("backend", ["warp", "mujoco"])
 def test_on_the_cpu_and_on_mujoco_c_the_step_is_eager(backend):
     env = make_env("g1_sts", backend=backend, capture=True)
@@ -264,6 +363,23 @@ def test_a_capture_that_fails_leaves_the_state_as_before_warns_and_steps_eagerly
     assert len(calls) == 3  # warm-up, the failed recording, the same step run eagerly
     graph(torch.ones(2))
     assert len(calls) == 4 and toy.x is not x1  # eager from then on
+
+
+def test_a_failed_capture_of_a_real_env_falls_back_to_the_eager_step(fake_cuda_capture):
+    """The env's owners include frozen dataclasses (the robot's mirror pairs): binding the state again after a
+    failed capture must set only what the step rebound (the first GPU run died on `MirrorPair.left`)."""
+    env = make_env("g1_sts", capture=False)
+    assert any(getattr(type(o), "__dataclass_params__", None) and type(o).__dataclass_params__.frozen
+               for o in state_owners(env)), "no frozen dataclass among the owners: the test checks nothing"
+    graph = StepGraph(env.step_body, lambda: state_owners(env), _failing_join(), warmup=1)
+    steps = actions(3)
+    graph(steps[0])
+    with pytest.warns(RuntimeWarning, match="cannot be recorded"):
+        graph(steps[1])
+    assert graph.failure and graph.captures == 0
+    before = env.episode_length_buf.clone()
+    graph(steps[2])  # eager from now on
+    assert not torch.equal(env.episode_length_buf, before)
 
 
 def test_a_body_that_changes_host_state_is_an_error_at_capture(fake_cuda_capture):

@@ -136,7 +136,8 @@ class BatchedSim(SimBase):
         if not self.is_cuda:
             raise RuntimeError("join_capture needs a CUDA device: Warp's CPU device cannot join a torch capture")
         stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
-        with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream):
+        # No sync on entry: waiting on Warp's previous stream would tie the capture to uncaptured work (CUDA error 905).
+        with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream, sync_enter=False, sync_exit=False):
             wp.capture_begin(stream=stream, external=True)
             try:
                 yield

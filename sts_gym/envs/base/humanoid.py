@@ -136,7 +136,7 @@ class Humanoid(BaseTask):
         self.action_scale = torch.as_tensor(self.cfg.control.action_scale, dtype=torch.float32, device=dev)
         self.root_body = body_id(mjm, a.root_body)
         self.torso_body = body_id(mjm, a.torso_body)
-        self.foot_bodies = [body_id(mjm, b) for b in a.foot_bodies]
+        self.foot_bodies = torch.tensor([body_id(mjm, b) for b in a.foot_bodies], device=dev)  # an index on the device
         self.head_site = site_id(mjm, a.head_site)
         self.gyro_slice = sensor_slice(mjm, a.gyro_sensor)
         self.acc_slice = sensor_slice(mjm, a.acc_sensor)

@@ -30,6 +30,9 @@ from torch import Tensor
 _PLAIN = (bool, int, float, str, type(None))
 
 
+_MISSING = object()
+
+
 class HostStateChangedInCapture(RuntimeError):
     """The step body changed a plain (host) attribute: under capture it would change once, not every step."""
 
@@ -87,10 +90,12 @@ class StateBinding:
         """Bind every recorded tensor and plain value again, copying nothing: after a capture that failed, of which
         nothing ran, the recorded tensors still hold the state before the step."""
         for owner, name, old in self.tensors:
-            setattr(owner, name, old)
+            if getattr(owner, name) is not old:  # only what moved: an owner may be a frozen dataclass
+                setattr(owner, name, old)
         by_id = {id(o): o for o in self.owners}
         for i, k, v in self.plain:
-            setattr(by_id[i], k, v)
+            if getattr(by_id[i], k, _MISSING) is not v:
+                setattr(by_id[i], k, v)
 
     def check_host_unchanged(self) -> None:
         """Raise HostStateChangedInCapture if the body changed a plain attribute of an owner (or added one)."""

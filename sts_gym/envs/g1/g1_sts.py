@@ -91,7 +91,7 @@ class G1Sts(Humanoid):
         mjm = self.mj_model
         env_geom = torch.zeros(mjm.ngeom, dtype=torch.bool)
         env_geom[[geom_id(mjm, self.cfg.asset.floor_geom), self.seat_geom]] = True
-        foot_bodies = set(self.foot_bodies)
+        foot_bodies = set(self.foot_bodies.tolist())
         robot = torch.tensor([mjm.geom_bodyid[g] != 0 for g in range(mjm.ngeom)])
         foot = torch.tensor([int(mjm.geom_bodyid[g]) in foot_bodies for g in range(mjm.ngeom)])
         non_foot = robot & ~foot
