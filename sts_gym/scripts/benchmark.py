@@ -5,7 +5,9 @@
     python sts_gym/scripts/benchmark.py --num-envs 4096 --check-capture   # + captured vs eager trajectories
 
 Prints a table and writes JSON. Columns (control steps per second = env-steps/s, 50 Hz, 10 substeps):
-  (a) bare        mujoco_warp stepping of our scene from seated starts, the 10 substeps in one CUDA graph
+  (a) bare        mujoco_warp stepping of our scene from seated starts, the 10 substeps in one CUDA graph (a held
+                  pose; under (b)'s random actions the same physics costs more, so (b) is also set against the
+                  sim.step time it measured itself)
   (b) vecenv      our VecEnv.step: PD targets, assist, observations, rewards, COP, curriculum, resets; on CUDA the
                   device part captured whole (cfg.sim.capture_env_step), with the eager path beside it
   (a)+ppo         bare stepping + trivial obs/reward + rsl-rl PPO (collection + update): the upper bound for (c)
@@ -141,31 +143,45 @@ def _make_env(num_envs: int, device: str, capture: bool, seed: int | None = None
 
 
 def capture_agreement(num_envs: int, device: str, steps: int = 60, seed: int = 7) -> dict:
-    """A captured and an eager env from the same seed, stepped with the same random actions: the largest absolute
-    difference of policy and critic observations and rewards over the envs neither path has reset yet, and the
-    number of steps whose dones differ in any env."""
+    """A captured env and two eager ones from the same seed, stepped with the same random actions.
+
+    Per pair (captured vs eager, and eager vs eager: the floor, since MuJoCo Warp's contact order on a GPU need not
+    repeat between runs and a diverging trajectory amplifies it): the largest absolute difference of policy and
+    critic observations and rewards over the envs no env of the pair has reset yet, after the first step and over
+    all steps, and the number of steps whose dones differ in any env."""
     captured, _ = _make_env(num_envs, device, True, seed)
     eager, _ = _make_env(num_envs, device, False, seed)
+    eager2, _ = _make_env(num_envs, device, False, seed)
     if captured.step_graph is None:
         raise SystemExit(f"--check-capture: the env step is not captured on {device} (MuJoCo Warp on CUDA only)")
-    for env in (captured, eager):
+    for env in (captured, eager, eager2):
         env.reset()
     g = torch.Generator(device=captured.device).manual_seed(seed)
-    out = {"steps": steps, "policy_obs": 0.0, "critic_obs": 0.0, "reward": 0.0, "done_mismatch_steps": 0}
-    ever_reset = torch.zeros(num_envs, dtype=torch.bool, device=captured.device)
-    for _ in range(steps):
+    keys = ("policy_obs", "critic_obs", "reward")
+    pairs = {"captured_vs_eager": (captured, eager), "eager_vs_eager": (eager2, eager)}
+    out = {"steps": steps}
+    for name in pairs:
+        out[name] = {**{k: 0.0 for k in keys}, **{f"{k}_first_step": 0.0 for k in keys}, "done_mismatch_steps": 0}
+    ever_reset = {name: torch.zeros(num_envs, dtype=torch.bool, device=captured.device) for name in pairs}
+    for i in range(steps):
         a = torch.rand(num_envs, captured.num_actions, device=captured.device, generator=g) * 2 - 1
-        oc, rc, dc, _ = captured.step(a)
-        oe, re, de, _ = eager.step(a)
-        ever_reset |= dc | de
-        keep = ~ever_reset
-        for key, x, y in (("policy_obs", oc["policy"], oe["policy"]), ("critic_obs", oc["critic"], oe["critic"]),
-                          ("reward", rc.unsqueeze(1), re.unsqueeze(1))):
-            diff = (x - y).abs()[keep]
-            out[key] = max(out[key], float(diff.max()) if diff.numel() else 0.0)
-        out["done_mismatch_steps"] += int(bool((dc != de).any()))
-    out["envs_compared"] = int((~ever_reset).sum())
+        res = {id(env): env.step(a) for env in (captured, eager, eager2)}
+        for name, (x_env, y_env) in pairs.items():
+            (ox, rx, dx, _), (oy, ry, dy, _) = res[id(x_env)], res[id(y_env)]
+            ever_reset[name] |= dx | dy
+            keep, o = ~ever_reset[name], out[name]
+            for key, x, y in (("policy_obs", ox["policy"], oy["policy"]), ("critic_obs", ox["critic"], oy["critic"]),
+                              ("reward", rx.unsqueeze(1), ry.unsqueeze(1))):
+                diff = (x - y).abs()[keep]
+                worst = float(diff.max()) if diff.numel() else 0.0
+                o[key] = max(o[key], worst)
+                if i == 0:
+                    o[f"{key}_first_step"] = worst
+            o["done_mismatch_steps"] += int(bool((dx != dy).any()))
+    for name in pairs:
+        out[name]["envs_compared"] = int((~ever_reset[name]).sum())
     out["captures"], out["replays"] = captured.step_graph.captures, captured.step_graph.replays
+    out["capture_failure"] = captured.step_graph.failure
     out["rebound_state_tensors"] = len(captured.step_graph.rebound)
     return out
 
@@ -217,7 +233,6 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     from sts_gym.utils.task_registry import task_registry
 
     env, args = _make_env(num_envs, device, capture=capture)
-    captured = env.step_graph is not None
     _, train_cfg = task_registry.get_cfgs("g1_sts")
     spe = train_cfg.runner.num_steps_per_env
     mem0 = _gpu_used_mib(device)
@@ -237,13 +252,19 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     actions = torch.rand(num_envs, env.num_actions, device=env.device) * 2 - 1
     for _ in range(3):
         env.step(actions)
-    out["captured"] = captured
     out["vecenv_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
+    graph = env.step_graph
+    # What the timed steps were: a capture can fail on the card (then the step is eager, with a warning).
+    out["captured"] = graph is not None and graph.captures > 0 and not graph.failure
+    out["capture_failure"] = graph.failure if graph is not None else ""
     out["gpu_mem_env_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
     with eager_step(env):
         out["vecenv_eager_steps_per_s"] = _median_rate(lambda: env.step(actions), steps, repeats, num_envs, device)
         out["stage_ms"] = stage_profile(env, actions, max(3, steps // 4))
         out["torch_ops_per_step"] = stage_op_counts(env, actions, 3)
+    # (a) steps a held seated pose; inside (b) the same physics steps robots driven by random actions (more
+    # contacts and solver iterations), so (b) is also set against the physics it itself ran.
+    out["vecenv_over_own_physics"] = out["vecenv_steps_per_s"] * out["stage_ms"]["sim.step"] / 1000 / num_envs
 
     # (a)+PPO and (c) with rsl-rl's runner, no logging
     bare = _BareEnv(env)
@@ -256,6 +277,8 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     with eager_step(env):
         out["train_eager_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
     out["gpu_mem_total_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
+    if env.step_graph is not None and env.step_graph.failure:  # failed during training: (c) ran eagerly
+        out["captured"], out["capture_failure"] = False, env.step_graph.failure
     out["vecenv_over_bare"] = out["vecenv_steps_per_s"] / out["bare_steps_per_s"]
     out["train_over_bare_ppo"] = out["train_steps_per_s"] / out["bare_ppo_steps_per_s"]
     out["buffers"] = env.sim.buffer_usage()
@@ -327,15 +350,26 @@ def main(argv: list[str] | None = None) -> None:
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items())
         print(f"num_envs={r['num_envs']} ms per step by stage (synchronised): {stages}")
+        print(f"num_envs={r['num_envs']} (b) against its own physics (sim.step {r['stage_ms']['sim.step']:.2f} ms "
+              f"under random actions, against (a)'s {1000 * r['num_envs'] / r['bare_steps_per_s']:.2f} ms held): "
+              f"{r['vecenv_over_own_physics']:.2f}")
         ops = r["torch_ops_per_step"]
         print(f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
               + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES))
+        if r.get("capture_failure"):
+            print(f"num_envs={r['num_envs']} capturing the env step FAILED, every line is eager: {r['capture_failure']}")
         if "capture_check" in r:
             c = r["capture_check"]
-            print(f"num_envs={r['num_envs']} captured vs eager over {c['steps']} steps ({c['envs_compared']} envs never "
-                  f"reset): max |diff| policy obs {c['policy_obs']:.3g}, critic obs {c['critic_obs']:.3g}, reward "
-                  f"{c['reward']:.3g}; steps with differing dones {c['done_mismatch_steps']}; {c['captures']} "
-                  f"capture(s), {c['rebound_state_tensors']} state tensors kept in place")
+            print(f"num_envs={r['num_envs']} capture check over {c['steps']} steps: {c['captures']} capture(s), "
+                  f"{c['replays']} replays, {c['rebound_state_tensors']} state tensors kept in place"
+                  + (f"; CAPTURE FAILED: {c['capture_failure']}" if c["capture_failure"] else ""))
+            for name in ("captured_vs_eager", "eager_vs_eager"):
+                d = c[name]
+                print(f"  {name.replace('_', ' ')} ({d['envs_compared']} envs never reset): max |diff| first step / "
+                      f"all steps: policy obs {d['policy_obs_first_step']:.3g} / {d['policy_obs']:.3g}, critic obs "
+                      f"{d['critic_obs_first_step']:.3g} / {d['critic_obs']:.3g}, reward "
+                      f"{d['reward_first_step']:.3g} / {d['reward']:.3g}; steps with differing dones "
+                      f"{d['done_mismatch_steps']}")
     best = max(rows, key=lambda r: r["train_steps_per_s"])
     report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
     a.out.write_text(json.dumps(report, indent=2))
