@@ -247,7 +247,8 @@ class HostDataWatch:
 def test_no_host_data_enters_the_step(task):
     """The device part of the step, resets and the evaluator's recorder included, on every registered task: a
     capture on CUDA refuses a host-to-device copy (the first GPU run of the captured step failed on
-    `xquat[:, self.foot_bodies]` with a list of body ids) and any read back."""
+    `xquat[:, self.foot_bodies]` with a list of body ids) and any read back; and it reads none of the host part's
+    attributes (the step counter), whose value a graph would keep from the capture."""
     from sts_gym.eval.push_sweep import PUSH_OPTION, PushTrials
     from sts_gym.eval.trials import Protocol, TrialAccumulator
 
@@ -262,10 +263,22 @@ def test_no_host_data_enters_the_step(task):
     steps = actions(10)
     env.step(steps[0])  # the first step runs eagerly before any capture (warm-up), and may set things up
     resets = []
+    task_class = type(env)
+
+    class ReadsWatched(task_class):  # the host part's attributes: a graph would bake in the value at capture
+        def __getattribute__(self, name):
+            if name in task_class.host_step_attributes:
+                watch._note(f"reads the host attribute {name}")
+            return super().__getattribute__(name)
+
     with HostDataWatch() as watch:
-        for a in steps[1:]:
-            env.step_body(a)
-            resets.append(env.reset_buf.clone())
+        env.__class__ = ReadsWatched
+        try:
+            for a in steps[1:]:
+                env.step_body(a)
+                resets.append(env.reset_buf.clone())
+        finally:
+            env.__class__ = task_class
     assert torch.stack(resets).any(), "no env reset in the watched steps: the reset path went unchecked"
     assert not watch.sites, "host data in the step:\n" + "\n".join(f"{k} {v}" for k, v in watch.sites.items())
 
