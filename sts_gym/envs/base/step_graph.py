@@ -28,8 +28,6 @@ import torch
 from torch import Tensor
 
 _PLAIN = (bool, int, float, str, type(None))
-
-
 _MISSING = object()
 
 
