@@ -79,8 +79,9 @@ class Simulator(SimState, Protocol):
         """Recompute derived quantities (kinematics, contacts, sensors) from qpos/qvel/ctrl in every world."""
 
     def join_capture(self) -> AbstractContextManager[None]:
-        """Inside `torch.cuda.graph`: a block whose simulator calls are recorded into torch's capture (an env step
-        captured whole, `StepGraph`); raises on a backend that cannot."""
+        """Inside `torch.cuda.graph` (opened in `step_graph.CAPTURE_MODE`, thread-local): a block whose simulator calls
+        are recorded into torch's capture (an env step captured whole, `StepGraph`); raises on a backend that
+        cannot."""
 
     def kinematics(self) -> None:
         """Recompute positions only (bodies, sites, geoms, subtree COMs) from qpos in every world; cheap."""

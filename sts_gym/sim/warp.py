@@ -138,7 +138,8 @@ class BatchedSim(SimBase):
         stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
         # No sync on entry: waiting on Warp's previous stream would tie the capture to uncaptured work (CUDA error 905).
         with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream, sync_enter=False, sync_exit=False):
-            wp.capture_begin(stream=stream, external=True)
+            # Warp is told the mode torch opened the capture in (StepGraph: thread-local); its own default matches.
+            wp.capture_begin(stream=stream, external=True, capture_mode=wp.CaptureMode.THREAD_LOCAL)
             try:
                 yield
             finally:
