@@ -19,6 +19,10 @@ from torch import Tensor
 
 from sts_gym.sim.overflow import Overflow
 
+# The mode of the CUDA stream capture an env step is recorded in (torch.cuda.graph's `capture_error_mode`); a
+# simulator joining it (`join_capture`) declares the same one to its own capture machinery.
+STEP_CAPTURE_MODE = "thread_local"
+
 
 @dataclass
 class SimOptions:
@@ -79,9 +83,8 @@ class Simulator(SimState, Protocol):
         """Recompute derived quantities (kinematics, contacts, sensors) from qpos/qvel/ctrl in every world."""
 
     def join_capture(self) -> AbstractContextManager[None]:
-        """Inside `torch.cuda.graph` (opened in `step_graph.CAPTURE_MODE`, thread-local): a block whose simulator calls
-        are recorded into torch's capture (an env step captured whole, `StepGraph`); raises on a backend that
-        cannot."""
+        """Inside `torch.cuda.graph` (opened in `STEP_CAPTURE_MODE`): a block whose simulator calls are recorded into
+        torch's capture (an env step captured whole, `StepGraph`); raises on a backend that cannot."""
 
     def kinematics(self) -> None:
         """Recompute positions only (bodies, sites, geoms, subtree COMs) from qpos in every world; cheap."""

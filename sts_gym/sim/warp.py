@@ -13,7 +13,7 @@ import mujoco
 import torch
 
 from sts_gym.sim.base import SimBase
-from sts_gym.sim.interface import SimOptions
+from sts_gym.sim.interface import STEP_CAPTURE_MODE, SimOptions
 from sts_gym.sim.overflow import Overflow
 from sts_gym.utils.quiet_warp import wp
 
@@ -138,8 +138,8 @@ class BatchedSim(SimBase):
         stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
         # No sync on entry: waiting on Warp's previous stream would tie the capture to uncaptured work (CUDA error 905).
         with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream, sync_enter=False, sync_exit=False):
-            # Warp is told the mode torch opened the capture in (StepGraph: thread-local); its own default matches.
-            wp.capture_begin(stream=stream, external=True, capture_mode=wp.CaptureMode.THREAD_LOCAL)
+            # An external capture is declared in the mode torch opened it in.
+            wp.capture_begin(stream=stream, external=True, capture_mode=wp.CaptureMode[STEP_CAPTURE_MODE.upper()])
             try:
                 yield
             finally:

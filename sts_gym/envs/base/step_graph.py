@@ -27,10 +27,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from sts_gym.sim.interface import STEP_CAPTURE_MODE
+
 _PLAIN = (bool, int, float, str, type(None))
 _MISSING = object()
-# The capture mode torch opens the graph with; a simulator joining it (`join_capture`) must declare the same one.
-CAPTURE_MODE = "thread_local"
 
 
 class HostStateChangedInCapture(RuntimeError):
@@ -235,7 +235,7 @@ class StepGraph:
         binding = StateBinding(self.owners(), self.host_attributes)
         graph = torch.cuda.CUDAGraph()
         try:
-            with torch.cuda.graph(graph, capture_error_mode=CAPTURE_MODE), self.join_capture():
+            with torch.cuda.graph(graph, capture_error_mode=STEP_CAPTURE_MODE), self.join_capture():
                 self.body(self.static_actions)
                 self.rebound = binding.restore()
         except Exception as error:  # noqa: BLE001 - any failure to record: the eager step is still right
