@@ -209,6 +209,20 @@ def test_benchmark_counts_the_torch_ops_of_every_stage_and_restores_the_env():
     assert stage_op_counts(env, actions, steps=2)["compute_reward"] == ops["compute_reward"] + 2
 
 
+def test_benchmark_table_marks_each_line_by_what_it_timed():
+    from sts_gym.scripts.benchmark import _table
+
+    row = dict(num_envs=8, bare_steps_per_s=100.0, vecenv_steps_per_s=90.0, vecenv_eager_steps_per_s=60.0,
+               vecenv_over_bare=0.9, bare_ppo_steps_per_s=80.0, train_steps_per_s=70.0, train_eager_steps_per_s=50.0,
+               train_over_bare_ppo=0.875, gpu_mem_total_mib=None)
+    cells = lambda r: _table([r]).splitlines()[-1].split("|")  # noqa: E731
+    assert "(eager)" not in "".join(cells({**row, "captured": True, "train_captured": True}))
+    partly = cells({**row, "captured": True, "train_captured": False})  # capture failed only during training
+    assert "(eager)" not in partly[3] and "(eager)" in partly[7]
+    eager = cells({**row, "captured": False, "train_captured": False})
+    assert "(eager)" in eager[3] and "(eager)" in eager[7]
+
+
 # --------------------------------------------------------------------------------------
 # train.py flags, signals, and damaged checkpoints given to the scripts
 # --------------------------------------------------------------------------------------

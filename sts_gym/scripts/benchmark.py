@@ -277,8 +277,10 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     with eager_step(env):
         out["train_eager_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
     out["gpu_mem_total_mib"] = None if mem0 is None else _gpu_used_mib(device) - mem0
-    if env.step_graph is not None and env.step_graph.failure:  # failed during training: (c) ran eagerly
-        out["captured"], out["capture_failure"] = False, env.step_graph.failure
+    # A capture that fails only during training leaves (b) captured and (c) (partly) eager.
+    out["train_captured"] = out["captured"] and not (env.step_graph is not None and env.step_graph.failure)
+    if not out["train_captured"] and env.step_graph is not None:
+        out["capture_failure"] = env.step_graph.failure
     out["vecenv_over_bare"] = out["vecenv_steps_per_s"] / out["bare_steps_per_s"]
     out["train_over_bare_ppo"] = out["train_steps_per_s"] / out["bare_ppo_steps_per_s"]
     out["buffers"] = env.sim.buffer_usage()
@@ -292,10 +294,11 @@ def _table(rows: list[dict]) -> str:
     for r in rows:
         mem = r.get("gpu_mem_total_mib")
         mark = "" if r.get("captured") else " (eager)"
+        train_mark = "" if r.get("train_captured", r.get("captured")) else " (eager)"
         lines.append(
             f"| {r['num_envs']} | {r['bare_steps_per_s']:,.0f} | {r['vecenv_steps_per_s']:,.0f}{mark} | "
             f"{r['vecenv_eager_steps_per_s']:,.0f} | {r['vecenv_over_bare']:.2f} | {r['bare_ppo_steps_per_s']:,.0f} | "
-            f"{r['train_steps_per_s']:,.0f}{mark} | {r['train_eager_steps_per_s']:,.0f} | "
+            f"{r['train_steps_per_s']:,.0f}{train_mark} | {r['train_eager_steps_per_s']:,.0f} | "
             f"{r['train_over_bare_ppo']:.2f} | {'-' if mem is None else f'{mem:,.0f}'} |"
         )
     return "\n".join(lines)
@@ -357,7 +360,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
               + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES))
         if r.get("capture_failure"):
-            print(f"num_envs={r['num_envs']} capturing the env step FAILED, every line is eager: {r['capture_failure']}")
+            which = "every line is eager" if not r.get("captured") else "(b) was captured, (c) ran eager"
+            print(f"num_envs={r['num_envs']} capturing the env step FAILED, {which}: {r['capture_failure']}")
         if "capture_check" in r:
             c = r["capture_check"]
             print(f"num_envs={r['num_envs']} capture check over {c['steps']} steps: {c['captures']} capture(s), "
