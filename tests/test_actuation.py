@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import sts_gym.envs  # noqa: F401
+from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.robots.g1 import PAPER_KV
 from sts_gym.utils.actuation import holding_torques, steady_authority
 from sts_gym.utils.cli import get_args
@@ -50,11 +51,11 @@ def test_joint_friction_is_the_released_models_and_can_be_switched_off(env):
     np.testing.assert_allclose(env.mj_model.dof_frictionloss[dofs], 0.3)
     cfg, _ = task_registry.get_cfgs("g1_sts")
     cfg.control.joint_frictionloss = None  # keep the model file's (none)
-    mjm = task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()
+    mjm = _ModelOnly(cfg).load_model()
     assert (mjm.dof_frictionloss == 0).all()
     cfg.control.joint_frictionloss = -1.0
     with pytest.raises(ValueError, match="joint_frictionloss must be >= 0"):
-        task_registry.get_task_class("g1_sts").load_model.__get__(_ModelOnly(cfg))()
+        _ModelOnly(cfg).load_model()
 
 
 def test_the_papers_gains_hold_every_leg_joint_at_the_beta_floor(env, holding_need):
@@ -83,18 +84,8 @@ def test_holding_torque_scales_with_gravity(env):
         assert 1.7 < heavy[j] / normal[j] < 2.3, (name, normal[j], heavy[j])
 
 
-class _ModelOnly:
-    """Just enough of a task for BaseTask.load_model / Humanoid.configure_model, without building a simulator."""
+class _ModelOnly(Humanoid):
+    """A task's model loading (load_model, compile_scene, configure_model) without building a simulator."""
 
     def __init__(self, cfg):
         self.cfg = cfg
-
-    def scene_path(self):
-        from sts_gym.envs.base.base_task import BaseTask
-
-        return BaseTask.scene_path(self)
-
-    def configure_model(self, mjm):
-        from sts_gym.envs.base.humanoid import Humanoid
-
-        return Humanoid.configure_model(self, mjm)

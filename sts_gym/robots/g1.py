@@ -3,6 +3,7 @@ deployment gains as an alternative."""
 
 from __future__ import annotations
 
+from sts_gym.robots.foot_contacts import FootSpheres
 from sts_gym.robots.robot import HumanoidRobot, MirrorPair
 
 _LEG = ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")
@@ -50,6 +51,19 @@ UNITREE_KP = _LEG_KP * 2 + _WAIST_KP + _ARM_KP * 2
 UNITREE_KD = _LEG_KD * 2 + _WAIST_KD + _ARM_KD * 2
 
 
+# The released model's feet (g1_29dof_figures.json: released_contacts): 4 spheres of 5 mm per foot, friction 0.6,
+# MuJoCo's default solref; priority 1 as in MuJoCo Menagerie's G1 foot class (the same 5 mm spheres at friction
+# 0.6), so that the floor's friction (0.9) does not apply. Ours: 7 capsules per foot, friction 1.0, solref 0.01. Picked by
+# `--set asset.foot_contacts=released_spheres`.
+RELEASED_FOOT_SPHERES = FootSpheres(
+    centres=((-0.05, 0.025, -0.03), (-0.05, -0.025, -0.03), (0.12, 0.03, -0.03), (0.12, -0.03, -0.03)),
+    radius=0.005,
+    friction=(0.6, 0.005, 0.0001),
+    priority=1,
+    solref=(0.02, 1.0),
+)
+
+
 def _mirror(joints: tuple[str, ...]) -> tuple[MirrorPair, ...]:
     # pitch-like joints mirror to the same angle, roll/yaw joints to the opposite one
     return tuple(MirrorPair(f"left_{j}_joint", f"right_{j}_joint", 1.0 if ("pitch" in j or j in ("knee", "elbow"))
@@ -79,6 +93,7 @@ G1 = HumanoidRobot(
     ),
     mirror_pairs={"legs": _mirror(_LEG), "arms": _mirror(_ARM)},
     yaw_joints=("waist_yaw_joint",),
+    foot_contact_sets={"released_spheres": RELEASED_FOOT_SPHERES},
 )
 
 # The G1 with Unitree's deployment gains and the model file's own (the real G1's) armature, no joint friction.

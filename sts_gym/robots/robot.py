@@ -3,7 +3,9 @@ action scales, and the names of the bodies, sites and sensors a task reads."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+
+from sts_gym.robots.foot_contacts import FootSpheres
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,8 @@ class HumanoidRobot:
     # Left/right joint pairs for symmetry terms, by limb group ("legs", "arms", ...), each in joint order.
     mirror_pairs: dict[str, tuple[MirrorPair, ...]] = field(default_factory=dict)
     yaw_joints: tuple[str, ...] = ()  # joints about the vertical axis of the trunk (e.g. a waist yaw)
+    # Other foot contacts a task may pick by name (cfg.asset.foot_contacts) in place of the model file's.
+    foot_contact_sets: dict[str, FootSpheres] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -69,7 +73,8 @@ class HumanoidRobot:
                       torso_body=self.torso_body, head_site=self.head_site, gyro_sensor=self.gyro_sensor,
                       acc_sensor=self.acc_sensor, foot_bodies=list(self.foot_bodies), foot_sites=list(self.foot_sites),
                       foot_touch_sensors=list(self.foot_touch_sensors), mirror_pairs=dict(self.mirror_pairs),
-                      yaw_joints=list(self.yaw_joints))
+                      yaw_joints=list(self.yaw_joints),
+                      foot_contact_sets={k: asdict(v) for k, v in self.foot_contact_sets.items()})
         return type(f"{self.name}_asset", (), fields)
 
     def control_cfg(self) -> type:

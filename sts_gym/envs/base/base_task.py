@@ -61,10 +61,14 @@ class BaseTask(VecEnv):
         path = self.scene_path()
         if not path.is_file():
             raise FileNotFoundError(f"scene file not found: {path} (cfg.asset.scene_xml)")
-        mjm = mujoco.MjModel.from_xml_path(str(path))
+        mjm = self.compile_scene(path)
         mjm.opt.timestep = self.cfg.sim.dt
         self.configure_model(mjm)
         return mjm
+
+    def compile_scene(self, path: Path) -> mujoco.MjModel:
+        """The scene file compiled (a task may change the model's structure here, before `configure_model`)."""
+        return mujoco.MjModel.from_xml_path(str(path))
 
     def make_sim(self) -> Simulator:
         """The batched simulator of cfg.sim.backend: "warp" (MuJoCo Warp, the default) or "mujoco" (MuJoCo's C

@@ -13,16 +13,19 @@ reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so tra
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
 from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
-from sts_gym.envs.base.terms import (bind_observation_terms, bind_termination_terms, check_noise_scales,
-                                     check_robot_fields)
+from sts_gym.envs.base.terms import (TaskConfigError, bind_observation_terms, bind_termination_terms,
+                                     check_noise_scales, check_robot_fields)
+from sts_gym.robots.foot_contacts import FootContactError, FootSpheres, load_with_foot_spheres
 from sts_gym.utils.errors import UserError
 from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
@@ -91,6 +94,26 @@ class Humanoid(BaseTask):
         self._prepare_reward_functions()
 
     # ------------------------------------------------------------------------------------------ set-up
+    def compile_scene(self, path: Path) -> mujoco.MjModel:
+        """The scene, with cfg.asset.foot_contacts' spheres on the feet unless it is "model". `scene_file_model` is
+        the robot the pose library was made for and is checked against: the model as the file compiles it (the env's
+        own model when the feet are the file's)."""
+        a = self.cfg.asset
+        choice = getattr(a, "foot_contacts", "model")
+        if choice == "model":
+            self.scene_file_model = super().compile_scene(path)
+            return self.scene_file_model
+        sets = getattr(a, "foot_contact_sets", {}) or {}
+        if choice not in sets:
+            raise TaskConfigError(f"cfg.asset.foot_contacts = {choice!r} names no foot contact set; known: "
+                                  f"{', '.join(['model', *sets])}")
+        try:
+            mjm, self.scene_file_model = load_with_foot_spheres(path, list(a.foot_bodies),
+                                                                FootSpheres.from_config(choice, sets[choice]))
+        except FootContactError as e:
+            raise TaskConfigError(f"cfg.asset.foot_contacts = {choice!r}: {e}") from None
+        return mjm
+
     def configure_model(self, mjm) -> None:
         ctrl = self.cfg.control
         nu = mjm.nu

@@ -33,6 +33,10 @@ class HumanoidCfg(BaseConfig):
         gyro_sensor: str | None = None
         acc_sensor: str | None = None
         foot_bodies: list[str] = []
+        # "model": the model file's foot collision geoms; else a name in foot_contact_sets, whose spheres replace
+        # them when the model is loaded (sts_gym/robots/foot_contacts.py).
+        foot_contacts = "model"
+        foot_contact_sets: dict[str, dict] = {}
 
     class control:
         # u = clip(q + a * action_scale * beta_max, q_min + m, q_max - m); tau = kp (u - q) - kd qdot in the physics

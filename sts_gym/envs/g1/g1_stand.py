@@ -69,7 +69,8 @@ class G1Stand(Humanoid):
 
     def _init_task(self) -> None:
         mjm, a, dev, n = self.mj_model, self.cfg.asset, self.device, self.num_envs
-        self.poses = PoseLibrary.load(Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)), mjm, device=dev)
+        self.poses = PoseLibrary.load(Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)), self.scene_file_model,
+                                        device=dev)
         head = self.poses.head_height_standing
         self.ref_head_heights = torch.where(torch.isfinite(head), head, H_STAND)
         self.touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in a.foot_touch_sensors], device=dev)

@@ -31,7 +31,7 @@ class G1Sts(Humanoid):
     def _init_task(self) -> None:
         mjm, a, dev, n = self.mj_model, self.cfg.asset, self.device, self.num_envs
         path = Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
-        self.poses = PoseLibrary.load(path, mjm, device=dev)
+        self.poses = PoseLibrary.load(path, self.scene_file_model, device=dev)
         self.num_lanes = len(self.poses.lane_heights)
         self.seat_geom = geom_id(mjm, a.seat_geom)
         self.seat_half_height = float(mjm.geom_size[self.seat_geom, 2])
