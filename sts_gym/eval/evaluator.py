@@ -36,6 +36,7 @@ from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
 from sts_gym.utils.seeding import MAX_SEED, random_seed
 from sts_gym.utils.task_registry import task_registry
+from sts_gym.utils.trained_config import trained_config_differences, warn_if_trained_differently
 
 NOTES = (
     "Energy integrates |tau . qdot| once per control step (applied actuator force from the forward pass at the start "
@@ -186,6 +187,7 @@ def rollout_cfgs(request: RolloutRequest) -> tuple[Any, Any]:
     apply_overrides(env_cfg, train_cfg, request.overrides)
     env_cfg.sim.backend = request.backend
     env_cfg.noise.add_noise = False
+    warn_if_trained_differently(request.checkpoint, env_cfg, "evaluate")
     return env_cfg, train_cfg
 
 
@@ -377,6 +379,8 @@ def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
         "backend": request.backend,
         "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
+        # robot fields the checkpoint's saved env config has otherwise (utils/trained_config.py); [] when it matches
+        "trained_config_differences": trained_config_differences(request.checkpoint, env.cfg),
     }
 
 

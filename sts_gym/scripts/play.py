@@ -28,6 +28,7 @@ from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOpti
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
+from sts_gym.utils.trained_config import warn_if_trained_differently  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -88,6 +89,7 @@ def play(args: argparse.Namespace) -> dict:
     env_cfg.env.num_envs = args.num_envs or 1
     env_cfg.noise.add_noise = False
     env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg)
+    warn_if_trained_differently(ckpt, env_cfg, "play")
     options = evaluation_options(args, env)
     runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
     runner.load(str(ckpt), map_location=env.device)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import inspect
 import types
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,19 @@ def class_to_dict(obj: Any) -> Any:
             continue
         result[key] = _to_plain(value)
     return result
+
+
+def json_default(value: Any) -> Any:
+    """`json.dump`'s `default` for what configs hold besides JSON types (as the run folder's *_cfg.json have it)."""
+    if isinstance(value, (torch.Tensor, np.ndarray)):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (Path, torch.device, torch.dtype)):
+        return str(value)
+    if isinstance(value, (set, frozenset)):
+        return sorted(value, key=repr)
+    return repr(value)
 
 
 def update_class_from_dict(obj: Any, values: dict[str, Any], strict: bool = False) -> Any:

@@ -15,15 +15,11 @@ import os
 import shutil
 from collections.abc import Mapping
 from datetime import datetime
-from pathlib import Path
 from typing import Any
-
-import numpy as np
-import torch
 
 from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.cli import get_args
-from sts_gym.utils.configs import class_to_dict, train_cfg_to_rsl_rl
+from sts_gym.utils.configs import class_to_dict, json_default, train_cfg_to_rsl_rl
 from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
 from sts_gym.utils.overrides import update_cfg_from_args
@@ -84,18 +80,6 @@ def make_log_dir(log_root: str, experiment_name: str, run_name: str = "", now: d
             path, i = f"{base}_{i}", i + 1
 
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (torch.Tensor, np.ndarray)):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, (Path, torch.device, torch.dtype)):
-        return str(value)
-    if isinstance(value, (set, frozenset)):
-        return sorted(value, key=repr)
-    return repr(value)
-
-
 def _plain(config: Any) -> Any:
     if isinstance(config, argparse.Namespace):
         return vars(config)
@@ -116,7 +100,7 @@ def write_run_configs(log_dir: str | None, configs: Mapping[str, Any], info: Dis
     for name, config in configs.items():
         path = os.path.join(log_dir, f"{name}.json")
         with atomic_write(path, text=True) as f:
-            json.dump(_plain(config), f, indent=2, sort_keys=True, default=_json_default)
+            json.dump(_plain(config), f, indent=2, sort_keys=True, default=json_default)
         paths.append(path)
     return paths
 

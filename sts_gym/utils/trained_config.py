@@ -1,0 +1,101 @@
+"""The robot a checkpoint was trained on, against the one a rollout of it is about to use.
+
+`train.py` saves the env config beside every checkpoint (env_cfg.json). The evaluator and play.py build their env
+from the task's config and `--set`, so a policy trained with other physics (other foot contacts, gains, joint
+friction, time step) would silently be rolled out on the wrong robot: they warn, and say which `--set` matches.
+Only fields present in both configs are compared, so a run saved by an older version (without a newer field)
+raises no alarm for it.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from sts_gym.utils.configs import class_to_dict, json_default
+
+SAVED_ENV_CFG = "env_cfg.json"
+# What the robot and its physics are; the rest (rewards, curriculum, episode length, observation noise) the
+# evaluation protocol sets, or it does not change what the policy's actions do.
+COMPARED = {"asset": None, "control": None, "sim": ("dt", "substeps")}
+
+
+def saved_env_cfg(checkpoint: Path) -> dict | None:
+    """The env config saved beside `checkpoint`, or None if there is none (or it cannot be read, with a warning)."""
+    path = Path(checkpoint).parent / SAVED_ENV_CFG
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
+              file=sys.stderr)
+        return None
+    return saved if isinstance(saved, dict) else None
+
+
+def _leaves(node: Any, prefix: str) -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_leaves(v, f"{prefix}.{k}"))
+        return out
+    return {prefix: node}
+
+
+def _plain(env_cfg: Any) -> dict:
+    return json.loads(json.dumps(class_to_dict(env_cfg), default=json_default))
+
+
+def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
+    """[{"key", "trained", "now"}] for each compared field whose value in the checkpoint's saved env config differs
+    from `env_cfg`'s (empty when nothing is saved beside it)."""
+    saved = saved_env_cfg(checkpoint)
+    if saved is None:
+        return []
+    now = _plain(env_cfg)
+    out = []
+    for section, fields in COMPARED.items():
+        trained_leaves = _leaves(saved.get(section, {}), section)
+        now_leaves = _leaves(now.get(section, {}), section)
+        for key in sorted(trained_leaves.keys() & now_leaves.keys()):
+            if fields is not None and key.split(".", 1)[1] not in fields:
+                continue
+            if trained_leaves[key] != now_leaves[key]:
+                out.append({"key": key, "trained": trained_leaves[key], "now": now_leaves[key]})
+    return out
+
+
+def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> list[dict]:
+    """Print a warning listing the differences (and the `--set` flags that match the training); returns them."""
+    differences = trained_config_differences(checkpoint, env_cfg)
+    if differences:
+        lines = [f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
+                 for d in differences]
+        flags = " ".join(_set_flag(d["key"], d["trained"]) for d in differences)
+        print(f"[{tool}] WARNING: {Path(checkpoint).parent / SAVED_ENV_CFG} says this policy was trained on another "
+              f"robot than the one it is about to run on:\n" + "\n".join(lines) +
+              f"\n[{tool}] to roll it out as trained, add: {flags}", file=sys.stderr)
+    return differences
+
+
+def _set_flag(key: str, value: Any) -> str:
+    """`--set key=value` as a shell takes it and `--set` reads it back (a string bare unless it reads as another
+    literal)."""
+    text = repr(value)
+    if isinstance(value, str):
+        try:
+            ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            text = value
+    return "--set " + shlex.quote(f"{key}={text}")
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
