@@ -51,7 +51,8 @@ def test_released_spheres_replace_only_the_foot_collisions(sphere_env):
         assert centres == sorted(RELEASED_FOOT_SPHERES.centres)
         # the capsules stay, as visuals only
         capsules = np.flatnonzero((m.geom_bodyid == m.body(foot).id) & (m.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE))
-        assert len(capsules) == 7 and (m.geom_contype[capsules] == 0).all() and (m.geom_conaffinity[capsules] == 0).all()
+        assert len(capsules) == 7
+        assert (m.geom_contype[capsules] == 0).all() and (m.geom_conaffinity[capsules] == 0).all()
     # every other geom is the file's, unchanged and in the same order
     feet = [m.body(f).id for f in FEET]
     mine, theirs = ~np.isin(m.geom_bodyid, feet), ~np.isin(as_file.geom_bodyid, feet)

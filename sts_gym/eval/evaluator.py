@@ -380,7 +380,7 @@ def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
         "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
         # robot fields the checkpoint's saved env config has otherwise (utils/trained_config.py); [] when it matches
-        "trained_config_differences": trained_config_differences(request.checkpoint, env.cfg),
+        "trained_config_differences": trained_config_differences(request.checkpoint, env.cfg, quiet=True),
     }
 
 

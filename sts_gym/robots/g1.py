@@ -53,8 +53,8 @@ UNITREE_KD = _LEG_KD * 2 + _WAIST_KD + _ARM_KD * 2
 
 # The released model's feet (g1_29dof_figures.json: released_contacts): 4 spheres of 5 mm per foot, friction 0.6,
 # MuJoCo's default solref; priority 1 as in MuJoCo Menagerie's G1 foot class (the same 5 mm spheres at friction
-# 0.6), so that the floor's friction (0.9) does not apply. Ours: 7 capsules per foot, friction 1.0, solref 0.01. Picked by
-# `--set asset.foot_contacts=released_spheres`.
+# 0.6), so that the floor's friction (0.9) does not apply. Ours: 7 capsules per foot, friction 1.0, solref 0.01.
+# Picked by `--set asset.foot_contacts=released_spheres`.
 RELEASED_FOOT_SPHERES = FootSpheres(
     centres=((-0.05, 0.025, -0.03), (-0.05, -0.025, -0.03), (0.12, 0.03, -0.03), (0.12, -0.03, -0.03)),
     radius=0.005,

@@ -19,21 +19,23 @@ from typing import Any
 from sts_gym.utils.configs import class_to_dict, json_default
 
 SAVED_ENV_CFG = "env_cfg.json"
-# What the robot and its physics are; the rest (rewards, curriculum, episode length, observation noise) the
-# evaluation protocol sets, or it does not change what the policy's actions do.
+# The robot and its physics. The rest (rewards, curriculum, episode length, observation noise) is the evaluation
+# protocol's to set, or does not change what an action does.
 COMPARED = {"asset": None, "control": None, "sim": ("dt", "substeps")}
 
 
-def saved_env_cfg(checkpoint: Path) -> dict | None:
-    """The env config saved beside `checkpoint`, or None if there is none (or it cannot be read, with a warning)."""
+def saved_env_cfg(checkpoint: Path, quiet: bool = False) -> dict | None:
+    """The env config saved beside `checkpoint`, or None if there is none (or it cannot be read: a warning unless
+    `quiet`)."""
     path = Path(checkpoint).parent / SAVED_ENV_CFG
     if not path.is_file():
         return None
     try:
         saved = json.loads(path.read_text())
     except (OSError, ValueError) as e:
-        print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
-              file=sys.stderr)
+        if not quiet:
+            print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
+                  file=sys.stderr)
         return None
     return saved if isinstance(saved, dict) else None
 
@@ -51,10 +53,10 @@ def _plain(env_cfg: Any) -> dict:
     return json.loads(json.dumps(class_to_dict(env_cfg), default=json_default))
 
 
-def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
+def trained_config_differences(checkpoint: Path, env_cfg: Any, quiet: bool = False) -> list[dict]:
     """[{"key", "trained", "now"}] for each compared field whose value in the checkpoint's saved env config differs
-    from `env_cfg`'s (empty when nothing is saved beside it)."""
-    saved = saved_env_cfg(checkpoint)
+    from `env_cfg`'s (empty when nothing is saved beside it; `quiet`: no warning if it cannot be read)."""
+    saved = saved_env_cfg(checkpoint, quiet)
     if saved is None:
         return []
     now = _plain(env_cfg)
