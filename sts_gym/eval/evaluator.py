@@ -36,7 +36,7 @@ from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
 from sts_gym.utils.seeding import MAX_SEED, random_seed
 from sts_gym.utils.task_registry import task_registry
-from sts_gym.utils.trained_config import trained_config_differences, warn_if_trained_differently
+from sts_gym.utils.trained_config import warn_if_trained_differently
 
 NOTES = (
     "Energy integrates |tau . qdot| once per control step (applied actuator force from the forward pass at the start "
@@ -125,6 +125,9 @@ class RolloutRequest:
     seed: int = 1
     overrides: list[str] = field(default_factory=list)
     progress: bool | None = None
+    # Robot fields the checkpoint's saved env config has otherwise than the rollout's (`rollout_cfgs` fills it in;
+    # utils/trained_config.py); [] when they match.
+    trained_config_differences: list[dict] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
         if self.resets < 1:
@@ -187,7 +190,7 @@ def rollout_cfgs(request: RolloutRequest) -> tuple[Any, Any]:
     apply_overrides(env_cfg, train_cfg, request.overrides)
     env_cfg.sim.backend = request.backend
     env_cfg.noise.add_noise = False
-    warn_if_trained_differently(request.checkpoint, env_cfg, "evaluate")
+    request.trained_config_differences = warn_if_trained_differently(request.checkpoint, env_cfg, "evaluate")
     return env_cfg, train_cfg
 
 
@@ -379,8 +382,7 @@ def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
         "backend": request.backend,
         "env_step": env_step_mode(env),
         "seed": int(env.cfg.seed),
-        # robot fields the checkpoint's saved env config has otherwise (utils/trained_config.py); [] when it matches
-        "trained_config_differences": trained_config_differences(request.checkpoint, env.cfg, quiet=True),
+        "trained_config_differences": request.trained_config_differences,
     }
 
 

@@ -24,18 +24,16 @@ SAVED_ENV_CFG = "env_cfg.json"
 COMPARED = {"asset": None, "control": None, "sim": ("dt", "substeps")}
 
 
-def saved_env_cfg(checkpoint: Path, quiet: bool = False) -> dict | None:
-    """The env config saved beside `checkpoint`, or None if there is none (or it cannot be read: a warning unless
-    `quiet`)."""
+def saved_env_cfg(checkpoint: Path) -> dict | None:
+    """The env config saved beside `checkpoint`, or None if there is none (or it cannot be read, with a warning)."""
     path = Path(checkpoint).parent / SAVED_ENV_CFG
     if not path.is_file():
         return None
     try:
         saved = json.loads(path.read_text())
     except (OSError, ValueError) as e:
-        if not quiet:
-            print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
-                  file=sys.stderr)
+        print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
+              file=sys.stderr)
         return None
     return saved if isinstance(saved, dict) else None
 
@@ -53,10 +51,10 @@ def _plain(env_cfg: Any) -> dict:
     return json.loads(json.dumps(class_to_dict(env_cfg), default=json_default))
 
 
-def trained_config_differences(checkpoint: Path, env_cfg: Any, quiet: bool = False) -> list[dict]:
+def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
     """[{"key", "trained", "now"}] for each compared field whose value in the checkpoint's saved env config differs
-    from `env_cfg`'s (empty when nothing is saved beside it; `quiet`: no warning if it cannot be read)."""
-    saved = saved_env_cfg(checkpoint, quiet)
+    from `env_cfg`'s (empty when nothing is saved beside it)."""
+    saved = saved_env_cfg(checkpoint)
     if saved is None:
         return []
     now = _plain(env_cfg)
