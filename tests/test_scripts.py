@@ -51,6 +51,20 @@ def test_train_writes_checkpoint_configs_and_events(trained):
     state = torch.load(ckpt, weights_only=False)
     cur = state["infos"]["env_state"]["curriculum"]
     assert cur["mode"] == "per_env" and sum(cur["level_counts"]) == 2 and cur["f_of_level"][0] == 200.0
+    # On the CPU, train.py trains in MuJoCo C (sim.train_backend_cpu); the saved config says so.
+    assert env_cfg["sim"]["backend"] == "mujoco" and env_cfg["sim"]["train_backend_cpu"] == "mujoco"
+
+
+@pytest.mark.parametrize("override", [None, "sim.backend='warp'", "sim.train_backend_cpu=None"])
+def test_cpu_training_uses_mujoco_c_unless_an_override_says_otherwise(override, capsys):
+    argv = ["--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--headless"]
+    args = get_args(argv + ([] if override is None else ["--set", override]))
+    env, env_cfg = task_registry.make_env("g1_sts", args=args, training=True)
+    expected = ("mujoco", "MujocoCSim") if override is None else ("warp", "BatchedSim")
+    assert (env_cfg.sim.backend, type(env.sim).__name__) == expected
+    assert ("sim.train_backend_cpu" in capsys.readouterr().out) == (override is None)
+    env, env_cfg = task_registry.make_env("g1_sts", args=args)
+    assert env_cfg.sim.backend == "warp", "only an env for training switches: play, evaluation and tests keep it"
 
 
 def test_resume_continues_the_curriculum(trained, tmp_path):

@@ -40,7 +40,7 @@ def train(args: argparse.Namespace) -> Any:
     env_cfg.apply_ablation(args.ablation)
     if args.ablation and not args.run_name:
         train_cfg.runner.run_name = args.ablation
-    env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg)
+    env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg, training=True)
     runner, train_cfg = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg)
     if getattr(args, "action_std_max", None) is not None:
         before = runner.cap_action_std(args.action_std_max)

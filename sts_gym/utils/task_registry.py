@@ -109,6 +109,19 @@ def _instantiate(cfg: Any) -> Any:
     return cfg() if inspect.isclass(cfg) else cfg
 
 
+def _use_cpu_training_backend(env_cfg: Any, overrides: list[str]) -> None:
+    """Switch ``env_cfg.sim.backend`` to ``sim.train_backend_cpu`` (if set) unless an override named the backend."""
+    wanted = getattr(env_cfg.sim, "train_backend_cpu", None)
+    if not wanted or wanted == env_cfg.sim.backend:
+        return
+    if any(o.split("=", 1)[0].strip() == "sim.backend" for o in overrides):
+        return
+    print(f"[sts_gym] CPU device: training in sim.backend {wanted!r} (sim.train_backend_cpu) instead of "
+          f"{env_cfg.sim.backend!r}, several times faster on CPU threads; --set sim.backend='{env_cfg.sim.backend}' "
+          "keeps it.")
+    env_cfg.sim.backend = wanted
+
+
 class TaskRegistry:
     """Maps task names to an env class and its default env/train configs."""
 
@@ -153,7 +166,8 @@ class TaskRegistry:
         return env_cfg, train_cfg
 
     def make_env(
-        self, name: str, args: argparse.Namespace | None = None, env_cfg: Any | None = None
+        self, name: str, args: argparse.Namespace | None = None, env_cfg: Any | None = None,
+        training: bool = False,
     ) -> tuple[Any, Any]:
         """Create the task's env; returns ``(env, env_cfg)``.
 
@@ -161,7 +175,8 @@ class TaskRegistry:
         ``args`` (default: ``get_args([])``) are applied. Device and seed come from
         ``configure_distributed`` (per-rank under torchrun); the seed actually used is
         stored in ``env_cfg.seed``. On CPU, ``env.num_envs`` is capped to
-        ``env_cfg.env.num_envs_cpu`` (default ``CPU_DEFAULT_NUM_ENVS``) unless ``--num_envs`` was given.
+        ``env_cfg.env.num_envs_cpu`` (default ``CPU_DEFAULT_NUM_ENVS``) unless ``--num_envs`` was given, and an env
+        for ``training`` uses ``env_cfg.sim.train_backend_cpu`` unless ``--set sim.backend=...`` was given.
         """
         self._check(name)
         args = get_args([]) if args is None else args
@@ -177,6 +192,8 @@ class TaskRegistry:
                 "pass --num_envs to override."
             )
             env_cfg.env.num_envs = cpu_envs
+        if training and device == "cpu":
+            _use_cpu_training_backend(env_cfg, getattr(args, "overrides", None) or [])
         env_cfg.seed = seed if seed is not None else -1
         env = self.build_env(name, env_cfg, device, headless=bool(getattr(args, "headless", False)))
         return env, env_cfg

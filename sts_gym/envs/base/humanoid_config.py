@@ -100,6 +100,9 @@ class HumanoidCfg(BaseConfig):
 
     class sim:
         backend = "warp"  # or "mujoco": MuJoCo's C simulator on the CPU (sim-to-sim checks)
+        # train.py on the CPU uses this backend instead (None: `backend`). MuJoCo C steps 4-5x faster there than
+        # Warp's CPU device, and it is what the paper trained in; `--set sim.backend='warp'` keeps Warp.
+        train_backend_cpu = "mujoco"
         dt = 0.002
         substeps = 10  # policy at 1 / (dt * substeps) = 50 Hz
         nconmax = 48
