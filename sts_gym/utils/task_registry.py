@@ -22,7 +22,7 @@ from sts_gym.utils.cli import get_args
 from sts_gym.utils.configs import class_to_dict, json_default, train_cfg_to_rsl_rl
 from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
-from sts_gym.utils.overrides import update_cfg_from_args
+from sts_gym.utils.overrides import parse_override, update_cfg_from_args
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT, STS_GYM_ROOT_DIR, get_load_path
 from sts_gym.utils.seeding import set_seed
 
@@ -114,7 +114,7 @@ def _use_cpu_training_backend(env_cfg: Any, overrides: list[str]) -> None:
     wanted = getattr(env_cfg.sim, "train_backend_cpu", None)
     if not wanted or wanted == env_cfg.sim.backend:
         return
-    if any(o.split("=", 1)[0].strip() == "sim.backend" for o in overrides):
+    if any(parse_override(o)[0] == ["sim", "backend"] for o in overrides):
         return
     print(f"[sts_gym] CPU device: training in sim.backend {wanted!r} (sim.train_backend_cpu) instead of "
           f"{env_cfg.sim.backend!r}, several times faster on CPU threads; --set sim.backend='{env_cfg.sim.backend}' "
