@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.scripts import side_by_side
@@ -91,11 +92,12 @@ def test_variants_resume_side_by_side_from_a_shipped_checkpoint(tmp_path):
                               "train.algorithm.entropy_coef=0.0"])
     assert code == 0
     (out,) = (tmp_path / "side_by_side").iterdir()
-    assert [p.name for p in (out / "init").iterdir()] == ["model_500.pt"]
+    iteration = torch.load(shipped, map_location="cpu", weights_only=False)["iter"]  # saved on a GPU
+    assert [p.name for p in (out / "init").iterdir()] == [f"model_{iteration}.pt"]
     report = json.loads((out / "summary.json").read_text())
     assert report["resume_from"] == str(shipped) and report["variants"][0]["returncode"] == 0
     with open(out / "ent0_curves.csv") as f:
-        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [501]  # the iteration count goes on
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [iteration + 1]  # the iteration count goes on
 
 
 def test_resuming_from_a_file_that_is_not_a_checkpoint_is_a_clear_error(tmp_path, capsys):

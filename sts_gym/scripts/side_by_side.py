@@ -78,7 +78,7 @@ def stage_checkpoint(checkpoint: Path, out_dir: Path) -> Path:
     if not checkpoint.is_file():
         raise ValueError(f"--resume_from {checkpoint}: no such file")
     try:
-        state = read_checkpoint(str(checkpoint))
+        state = read_checkpoint(str(checkpoint), map_location="cpu")  # also a GPU-saved one on a CPU machine
     except CheckpointError as e:
         raise ValueError(f"--resume_from: {e}") from e
     if not isinstance(state, dict) or not isinstance(state.get("iter"), int):

@@ -60,6 +60,8 @@ def load_checkpoint_file(path: str | os.PathLike, map_location: str | None = Non
         raise CheckpointNotFoundError(f"checkpoint {path} does not exist") from None
     if size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    if map_location is None and not torch.cuda.is_available():
+        map_location = "cpu"  # a checkpoint saved on a GPU would otherwise not load here at all
     try:
         loaded = torch.load(path, map_location=map_location, weights_only=False)
     except Exception:  # torch.load fails in many ways (zip, pickle, EOF) on a damaged file; all mean the same here
