@@ -71,6 +71,7 @@ def test_cli_writes_table3_json(cli_runs):
     md = data["table_markdown"]
     assert md.splitlines()[0].startswith("| Run | Success (%) | Fall (%) | Act. jit. |")
     assert "| Full |" in md and "lane 1 (seat" in md
+    assert ("Steps past the joint's range" in md) == bool(data["joints_past_range"])
     with open(data["files"]["json"]) as f:
         json.load(f)  # strict JSON (NaN written as null)
     assert open(data["files"]["markdown"]).read().strip() == md
@@ -113,6 +114,14 @@ def test_streaming_sums_match_metrics_on_the_full_trajectory(traced):
     expected["capture_inside"] = metrics.capture_point_inside_fraction(inside, alive)
     for k, v in expected.items():
         torch.testing.assert_close(r.per_trial[k], v.float(), equal_nan=True, msg=k)
+    low, high = _limits(r)
+    past = ((tr["dof_pos"] < low) | (tr["dof_pos"] > high)) & alive.bool()[..., None]  # (T, N, J)
+    shares = past.sum(dim=(0, 1)).float() / alive.sum()
+    expected_joints = {j: float(v) for j, v in zip(r.env_info["joint_names"], shares) if v > 0}
+    assert r.joints_past_range.keys() == expected_joints.keys()
+    for j, v in expected_joints.items():
+        assert r.joints_past_range[j] == pytest.approx(v, rel=1e-5), j
+    assert list(r.joints_past_range.values()) == sorted(r.joints_past_range.values(), reverse=True)
     # DoF jitter: q_{-1} is the seated start (the pose library row of each trial).
     seated = _seated_dof(r)
     torch.testing.assert_close(r.per_trial["dof_jitter"], metrics.dof_jitter(tr["dof_pos"], alive, seated))

@@ -350,6 +350,7 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         lane_heights=list(poses.lane_heights),
         trace={k: v.cpu() for k, v in acc.stacked_trace().items()},
         trace_envs=[] if layout.trace_envs is None else layout.trace_envs.cpu().tolist(),
+        joints_past_range=_joints_past_range(acc, env.joint_names),
         meta=_meta(request, env, policy, num_lanes, acc, times),
         env_info={
             "mj_model": env.mj_model, "seat_geom": env.seat_geom, "joint_names": list(env.joint_names),
@@ -358,6 +359,12 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
             "seated_qpos": poses.seated_qpos[poses.fixed_index].cpu(), "qpos_idx": env.qpos_idx.cpu(),
         },
     )
+
+
+def _joints_past_range(acc: TrialAccumulator, joint_names: list[str]) -> dict[str, float]:
+    shares = acc.joints_past_range().cpu().tolist()
+    ranked = sorted(zip(joint_names, shares), key=lambda js: -js[1])
+    return {j: v for j, v in ranked if v > 0.0}
 
 
 def env_step_mode(env: Any) -> str:

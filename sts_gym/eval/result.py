@@ -33,6 +33,8 @@ class EvalResult:
     lane_heights: list[float]
     trace: dict[str, Tensor] = field(default_factory=dict)
     trace_envs: list[int] = field(default_factory=list)
+    # {joint: share of all trial steps past its range}, largest first, joints that never left it left out
+    joints_past_range: dict[str, float] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     env_info: dict = field(default_factory=dict, repr=False)  # what the figures need from the env (not saved)
 
@@ -47,7 +49,12 @@ class EvalResult:
         return rows
 
     def markdown(self, name: str = "Full") -> str:
-        return metrics.markdown_table(self.table_rows(name))
+        table = metrics.markdown_table(self.table_rows(name))
+        if not self.joints_past_range:
+            return table
+        shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
+        note = f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): {shares}"
+        return f"{table.rstrip()}\n\n{note}\n"
 
     def to_json(self, name: str = "Full") -> dict:
         trials = {
@@ -65,6 +72,7 @@ class EvalResult:
             "lane_heights": list(self.lane_heights),
             "summary": self.summary,
             "table_markdown": self.markdown(name),
+            "joints_past_range": self.joints_past_range,
             "trials": trials,
         }
         return _json_safe(out)

@@ -72,6 +72,8 @@ class TrialAccumulator:
         self.timed_out = zeros(torch.bool)
         self.alive_steps = zeros()
         self.sums = {k: zeros() for k in ("action_jitter", "dof_jitter", "S_tau", "S_q", "energy_J", "capture_inside")}
+        # (N, J) steps each joint spent past its range: which joints S_q loses its steps to.
+        self.past_range_steps = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.first_stand = torch.full((n,), -1, dtype=torch.long, device=dev)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
@@ -97,7 +99,9 @@ class TrialAccumulator:
         s["action_jitter"] += m * (env.actions - env.last_actions).abs().sum(dim=1)
         s["dof_jitter"] += m * (q - self.q_prev).abs().sum(dim=1)
         s["S_tau"] += m * (env.torques_cmd.abs() <= env.torque_limits).all(dim=1).float()
-        s["S_q"] += m * ((q >= env.q_low) & (q <= env.q_high)).all(dim=1).float()
+        in_range = (q >= env.q_low) & (q <= env.q_high)
+        s["S_q"] += m * in_range.all(dim=1).float()
+        self.past_range_steps += m[:, None] * (~in_range).float()
         in_energy_window = (self.step_index < self.energy_steps).float()
         s["energy_J"] += in_energy_window * m * (env.applied_torques * env.dof_vel).abs().sum(dim=1) * self.dt
         cp = capture_point(env.com, env.com_vel)
@@ -154,6 +158,10 @@ class TrialAccumulator:
         t = (self.first_stand + 1).float() * self.dt
         out["t_stand_s"] = torch.where(self.first_stand >= 0, t, torch.full_like(t, math.nan))
         return out
+
+    def joints_past_range(self) -> Tensor:
+        """(J,) each joint's share of all trials' steps (pooled) spent past its range."""
+        return self.past_range_steps.sum(dim=0) / self.alive_steps.sum().clamp(min=1.0)
 
     def stacked_trace(self) -> dict[str, Tensor]:
         """(T, K, ...) time series of the traced envs over the T steps recorded (empty dict if none)."""
