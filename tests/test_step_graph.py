@@ -492,3 +492,19 @@ def test_evaluations_say_how_the_env_stepped():
     assert env_step_mode(SimpleNamespace(step_graph=SimpleNamespace(failure="", captures=1))) == "captured"
     failed = SimpleNamespace(step_graph=SimpleNamespace(failure="RuntimeError: no", captures=0))
     assert env_step_mode(failed) == "eager (capture failed: RuntimeError: no)"
+
+
+def test_the_capture_agreement_check_starts_its_envs_alike():
+    """benchmark.py --check-capture compares envs built from one seed; their resets draw from the global RNG, so
+    reset one after another they start apart, and `reset_alike` is what makes the comparison like with like."""
+    from sts_gym.scripts.benchmark import _make_env, reset_alike
+
+    envs = [_make_env(4, "cpu", False, seed=7)[0] for _ in range(2)]
+    for env in envs:
+        env.reset()
+    assert not torch.equal(envs[0].sim.qpos, envs[1].sim.qpos)
+    reset_alike(envs, seed=7)
+    assert torch.equal(envs[0].sim.qpos, envs[1].sim.qpos)
+    a = torch.rand(4, envs[0].num_actions, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    (o0, r0, d0, _), (o1, r1, d1, _) = envs[0].step(a), envs[1].step(a)
+    assert torch.equal(o0["policy"], o1["policy"]) and torch.equal(r0, r1) and torch.equal(d0, d1)

@@ -142,6 +142,16 @@ def _make_env(num_envs: int, device: str, capture: bool, seed: int | None = None
     return env, args
 
 
+def reset_alike(envs, seed: int) -> None:
+    """Reset each env from the same global RNG state: a reset draws its lanes, poses and episode offsets from the
+    global torch RNG, so envs reset one after another would otherwise start from different states."""
+    from sts_gym.utils.seeding import set_seed
+
+    for env in envs:
+        set_seed(seed)
+        env.reset()
+
+
 def capture_agreement(num_envs: int, device: str, steps: int = 60, seed: int = 7) -> dict:
     """A captured env and two eager ones from the same seed, stepped with the same random actions.
 
@@ -154,8 +164,7 @@ def capture_agreement(num_envs: int, device: str, steps: int = 60, seed: int = 7
     eager2, _ = _make_env(num_envs, device, False, seed)
     if captured.step_graph is None:
         raise SystemExit(f"--check-capture: the env step is not captured on {device} (MuJoCo Warp on CUDA only)")
-    for env in (captured, eager, eager2):
-        env.reset()
+    reset_alike((captured, eager, eager2), seed)
     g = torch.Generator(device=captured.device).manual_seed(seed)
     keys = ("policy_obs", "critic_obs", "reward")
     pairs = {"captured_vs_eager": (captured, eager), "eager_vs_eager": (eager2, eager)}
