@@ -142,16 +142,8 @@ def test_g1_sts_weight_zero_drops_a_term_and_params_reach_its_function():
 
 
 def shipped_reward_cfg() -> dict:
-    """The old-shape rewards section of the config the shipped checkpoint was trained with, as terms."""
-    old = json.loads((Path(STS_GYM_ROOT_DIR) / "resources/policies/g1_sts/env_cfg.json").read_text())["rewards"]
-    c = old["coefficients"]
-    special = {
-        "smoothness": {k: c[k] for k in ("action_rate", "action_acc", "joint_speed", "power")},
-        "progress": {"gain": c["progress_gain"], "clip": c["progress_clip"]},
-    }
-    return {name: {"weight": w, "stage": old["stages"][name],
-                   "params": special.get(name, {"k": c[name]} if name in c else {})}
-            for name, w in old["scales"].items()}
+    """The reward terms of the config the shipped checkpoint was trained with."""
+    return json.loads((Path(STS_GYM_ROOT_DIR) / "resources/policies/g1_sts/env_cfg.json").read_text())["rewards"]["terms"]
 
 
 def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients():
