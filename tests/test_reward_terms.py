@@ -147,7 +147,21 @@ def shipped_reward_cfg() -> dict:
 
 
 def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients():
-    assert G1StsCfg().to_dict()["rewards"]["terms"] == shipped_reward_cfg()
+    shipped = shipped_reward_cfg()
+    terms = G1StsCfg().to_dict()["rewards"]["terms"]
+    off_and_new = {k for k, t in terms.items() if t["weight"] == 0.0 and k not in shipped}  # not computed: same reward
+    assert {k: t for k, t in terms.items() if k not in off_and_new} == shipped
+
+
+def test_joint_limits_is_how_far_each_joint_is_past_its_range_shrunk_by_the_margin():
+    args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.joint_limits.weight=-1.0"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    q = ((env.q_low + env.q_high) / 2).repeat(2, 1)
+    q[1, 0] = env.q_high[0] + 0.01  # past the range: 0.01 + the margin
+    q[1, 3] = env.q_low[3] + 0.005  # inside the range, within the margin: 0.015
+    env.sim.qpos[:, env.qpos_idx] = q
+    torch.testing.assert_close(env.reward_functions["joint_limits"](), torch.tensor([0.0, 0.045]))
+    assert env.reward_weights["joint_limits"] == -1.0
 
 
 def test_the_readme_reward_table_is_the_config():
@@ -158,4 +172,4 @@ def test_the_readme_reward_table_is_the_config():
         assert name in rows, f"README's reward table has no row for {name}"
         cells = [c.strip() for c in rows[name].split("|")]
         assert (float(cells[0]), cells[1], cells[2]) == (term["weight"], term["stage"], params or "-"), name
-    assert len(rows) == len(shipped_reward_cfg())
+    assert len(rows) == len(G1StsCfg().to_dict()["rewards"]["terms"])

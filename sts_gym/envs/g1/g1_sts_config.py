@@ -133,6 +133,9 @@ class G1StsCfg(HumanoidCfg):
             smoothness = RewardTerm(1.0, params={"action_rate": 0.1, "action_acc": 0.1, "joint_speed": 1.0e-3,
                                                  "power": 2.5e-4})
             anti_brace = RewardTerm(-1.0)
+            # Not the paper's; off. S_q is lost to the waist pitch resting on its stop when standing. At -20 it cost
+            # 11 points of success in 85 iterations and moved the waist little (README, Rewards).
+            joint_limits = RewardTerm(0.0, params={"margin": 0.02})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
             head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
