@@ -546,6 +546,7 @@ class Humanoid(BaseTask):
     def _reward_joint_limits(self, margin: float) -> torch.Tensor:
         """Sum over joints of how far (rad) each is past its range shrunk by `margin` on both sides (legged_gym's
         dof_pos_limits): a joint that rests on its stop is past the range itself, by MuJoCo's soft limit."""
-        below = (self.q_low + margin - self.dof_pos).clamp(min=0.0)
-        above = (self.dof_pos - (self.q_high - margin)).clamp(min=0.0)
+        q = self.dof_pos  # a gather from qpos each time it is read
+        below = (self.q_low + margin - q).clamp(min=0.0)
+        above = (q - (self.q_high - margin)).clamp(min=0.0)
         return (below + above).sum(dim=1)
