@@ -4,6 +4,7 @@ backend against MuJoCo Warp, figures, and bad input."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
 from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate
 from sts_gym.eval.result import SCHEMA
-from sts_gym.eval.trials import Protocol
+from sts_gym.eval.trials import Protocol, released_tilt
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sim.mujoco_c import MujocoCSim
@@ -72,6 +73,8 @@ def test_cli_writes_table3_json(cli_runs):
     assert md.splitlines()[0].startswith("| Run | Success (%) | Fall (%) | Act. jit. |")
     assert "| Full |" in md and "lane 1 (seat" in md
     assert ("Steps past the joint's range" in md) == bool(data["joints_past_range"])
+    assert data["summary"]["overall"]["success_released_test_pct"] == 0.0
+    assert "Success by the paper's released evaluator's test" in md
     with open(data["files"]["json"]) as f:
         json.load(f)  # strict JSON (NaN written as null)
     assert open(data["files"]["markdown"]).read().strip() == md
@@ -129,6 +132,13 @@ def test_streaming_sums_match_metrics_on_the_full_trajectory(traced):
         tr["head_height"], tr["com_vel"][..., :2], tr["trunk_tilt"], r.terminated, p.head_gate, 50
     )
     assert torch.equal(success, r.success)
+
+
+def test_released_tilt_is_the_larger_of_pelvis_roll_and_pitch():
+    half = lambda a: (math.cos(a / 2), math.sin(a / 2))  # noqa: E731
+    quats = torch.tensor([[1.0, 0.0, 0.0, 0.0], [half(0.3)[0], 0.0, half(0.3)[1], 0.0],
+                          [half(-0.2)[0], half(-0.2)[1], 0.0, 0.0]])
+    torch.testing.assert_close(released_tilt(quats), torch.tensor([0.0, 0.3, 0.2]))
 
 
 def _limits(r):

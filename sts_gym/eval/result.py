@@ -49,12 +49,18 @@ class EvalResult:
         return rows
 
     def markdown(self, name: str = "Full") -> str:
+        notes = []
+        released = self.overall.get("success_released_test_pct")
+        if released is not None:
+            lanes = " / ".join(f"{r['success_released_test_pct']:.0f}" for r in self.summary["lanes"].values())
+            notes.append(f"Success by the paper's released evaluator's test (trunk tilt from the pelvis, capture point "
+                         f"inside the support polygon): {released:.1f}% (per lane {lanes})")
+        if self.joints_past_range:
+            shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
+            notes.append(f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): "
+                         f"{shares}")
         table = metrics.markdown_table(self.table_rows(name))
-        if not self.joints_past_range:
-            return table
-        shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
-        note = f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): {shares}"
-        return f"{table.rstrip()}\n\n{note}\n"
+        return "\n\n".join([table.rstrip(), *notes])
 
     def to_json(self, name: str = "Full") -> dict:
         trials = {

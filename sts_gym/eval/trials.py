@@ -14,7 +14,7 @@ the device as running sums, with the conventions of `sts_gym.eval.metrics` (whic
 * t_stand: first time (s, step t at (t + 1) dt) the head reaches the gate; capture-point fraction: steps with
   com_xy + v_xy / sqrt(g / z_com) inside the foot support polygon;
 * balanced success: not terminated and, at every step of the final 1 s, head > gate, ||v_com_xy|| < 0.15 m/s,
-  trunk tilt < 0.4 rad.
+  trunk tilt < 0.4 rad; beside it, the same by the paper's released evaluator's test (`released_tilt`).
 
 The quantities of the step where a trial ends are read by a step observer (`env.step_observers`) that runs after
 termination and rewards but before the env resets that trial, so they are the trial's own, not the next
@@ -34,7 +34,16 @@ from torch import Tensor
 from sts_gym.envs.base.humanoid import NonFiniteWatch
 from sts_gym.sts.constants import HEAD_GATE
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.utils import math as qmath
 from sts_gym.utils.progress import progress_bar
+
+
+def released_tilt(pelvis_quat: Tensor) -> Tensor:
+    """(N,) the tilt of the paper's released evaluator (g1_sit_eval.py): max(|roll|, |pitch|) of the pelvis, each
+    the arcsine of a component of gravity in the pelvis frame. Its balanced-success test also needs the capture
+    point inside the feet's support polygon at every step of the final second; the paper's text names neither."""
+    g = qmath.projected_gravity(pelvis_quat).clamp(-1.0, 1.0)
+    return torch.maximum(torch.asin(g[:, 1]).abs(), torch.asin(g[:, 0]).abs())
 
 
 @dataclass
@@ -76,6 +85,7 @@ class TrialAccumulator:
         self.past_range_steps = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.first_stand = torch.full((n,), -1, dtype=torch.long, device=dev)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
+        self.balanced_run_released = zeros(torch.long)  # the same by the test of the paper's released evaluator
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
         self.trace_envs = None if trace_envs is None else torch.as_tensor(trace_envs, device=dev).long()
         # (protocol.steps, K, ...) per key, written at row step_index (no list grows inside the step).
@@ -117,6 +127,14 @@ class TrialAccumulator:
         )
         run = torch.where(balanced, self.balanced_run + 1, torch.zeros_like(self.balanced_run))
         self.balanced_run = torch.where(act, run, self.balanced_run)
+        balanced_released = (
+            (head > p.head_gate)
+            & (torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
+            & (released_tilt(env.sim.xquat[:, env.root_body]) < p.trunk_tilt_max)
+            & inside
+        )
+        run = torch.where(balanced_released, self.balanced_run_released + 1, torch.zeros_like(run))
+        self.balanced_run_released = torch.where(act, run, self.balanced_run_released)
         self.q_prev = q.clone()
 
         if self.trace_envs is not None:
@@ -149,6 +167,10 @@ class TrialAccumulator:
     def success(self) -> Tensor:
         """(N,) balanced success: not terminated, timed out, balanced over the whole final window."""
         return ~self.terminated & self.timed_out & (self.balanced_run >= self.final_steps)
+
+    def success_released_test(self) -> Tensor:
+        """(N,) `success` by the test of the paper's released evaluator (`released_tilt`, capture point inside)."""
+        return ~self.terminated & self.timed_out & (self.balanced_run_released >= self.final_steps)
 
     def per_trial(self) -> dict[str, Tensor]:
         """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]` (NaN where undefined)."""
