@@ -4,6 +4,7 @@ g1_sts's terms against the config the shipped checkpoint was trained with, and t
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 from types import SimpleNamespace
@@ -162,6 +163,17 @@ def test_joint_limits_is_how_far_each_joint_is_past_its_range_shrunk_by_the_marg
     env.sim.qpos[:, env.qpos_idx] = q
     torch.testing.assert_close(env.reward_functions["joint_limits"](), torch.tensor([0.0, 0.045]))
     assert env.reward_weights["joint_limits"] == -1.0
+
+
+def test_pelvis_pitch_reads_the_pelvis_not_the_torso():
+    args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.pelvis_pitch.weight=1.0"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    env.sim.qpos[:, 3:7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    env.sim.qpos[1, 3:7] = torch.tensor([math.cos(0.15), 0.0, math.sin(0.15), 0.0])  # pelvis pitched by 0.3 rad
+    waist = env.joint_names.index("waist_pitch_joint")
+    env.sim.qpos[:, env.qpos_idx[waist]] = torch.tensor([0.4, -0.3])  # the torso pitched otherwise in both
+    env.sim.kinematics()
+    torch.testing.assert_close(env.reward_functions["pelvis_pitch"](), torch.exp(-5.0 * torch.tensor([0.0, 0.09])))
 
 
 def test_the_readme_reward_table_is_the_config():

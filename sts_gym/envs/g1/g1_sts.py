@@ -347,6 +347,10 @@ class G1Sts(Humanoid):
     def _reward_torso_pitch(self, k: float) -> torch.Tensor:
         return torch.exp(-k * self.trunk_pitch**2)
 
+    def _reward_pelvis_pitch(self, k: float) -> torch.Tensor:
+        _, pitch, _ = qmath.quat_to_euler_xyz(self.sim.xquat[:, self.root_body])
+        return torch.exp(-k * pitch**2)
+
     def _reward_zmp(self, k: float) -> torch.Tensor:
         return torch.exp(-k * ((self.cop - self.hull_centroid) ** 2).sum(dim=1))
 

@@ -144,6 +144,11 @@ class G1StsCfg(HumanoidCfg):
             # standing (rho >= 0.8)
             head_height_stand = RewardTerm(6.0, stage="standing", params={"k": 30.0})
             torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
+            # Not the paper's; off. The paper's released evaluator reads the trunk tilt of its success test off the
+            # pelvis. The shipped policy stands with its torso upright over a pelvis tilted back by 0.52 rad, which
+            # rests the waist pitch on its stop (S_q) and fails that test in every trial. k 5, not torso_pitch's 20:
+            # at 0.52 rad exp(-20 x^2) is 0.005 and all but flat.
+            pelvis_pitch = RewardTerm(0.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
             pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
             pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
