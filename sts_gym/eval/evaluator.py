@@ -341,9 +341,8 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         row["seat_height_nominal"] = float(poses.lane_heights[int(k)])
         sel = lane == int(k)
         row["success_released_test_pct"] = 100.0 * float(released[sel].double().mean()) if sel.any() else math.nan
-    present = [row for row in summary["lanes"].values() if row["n_trials"] > 0]
-    summary["overall"]["success_released_test_pct"] = sum(r["success_released_test_pct"] for r in present) / max(
-        len(present), 1)
+    by_lane = [row["success_released_test_pct"] for row in summary["lanes"].values() if row["n_trials"] > 0]
+    summary["overall"]["success_released_test_pct"] = sum(by_lane) / len(by_lane) if by_lane else math.nan
     return EvalResult(
         summary=summary,
         per_trial=per_trial,
