@@ -142,6 +142,17 @@ def test_summarise_exclusion_and_lane_average():
     assert all(isinstance(v, float) for v in ov.values())
 
 
+def test_summarise_reports_extra_per_trial_flags_as_lane_percentages():
+    lane = torch.tensor([0, 0, 0, 0, 1, 1])
+    no = torch.zeros(6, dtype=torch.bool)
+    released = torch.tensor([True, False, False, False, True, True])
+    out = summarise({}, lane, no, no, num_lanes=3, percentages={"released_pct": released})
+    assert out["lanes"]["0"]["released_pct"] == pytest.approx(25.0)
+    assert out["lanes"]["1"]["released_pct"] == pytest.approx(100.0)
+    assert math.isnan(out["lanes"]["2"]["released_pct"])
+    assert out["overall"]["released_pct"] == pytest.approx(62.5)  # the mean of the lanes that have trials
+
+
 def test_markdown_table():
     full = {
         "success_pct": 97.75,

@@ -335,14 +335,10 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
     per_trial = {k: v.cpu() for k, v in acc.per_trial().items()}
     terminated, success = acc.terminated.cpu(), acc.success().cpu()
     lane, poses, num_lanes = layout.lane.cpu(), layout.poses, layout.num_lanes
-    summary = metrics.summarise(per_trial, lane, terminated, success, num_lanes)
-    released = acc.success_released_test().cpu()
+    summary = metrics.summarise(per_trial, lane, terminated, success, num_lanes,
+                                percentages={"success_released_test_pct": acc.success_released_test()})
     for k, row in summary["lanes"].items():
         row["seat_height_nominal"] = float(poses.lane_heights[int(k)])
-        sel = lane == int(k)
-        row["success_released_test_pct"] = 100.0 * float(released[sel].double().mean()) if sel.any() else math.nan
-    by_lane = [row["success_released_test_pct"] for row in summary["lanes"].values() if row["n_trials"] > 0]
-    summary["overall"]["success_released_test_pct"] = sum(by_lane) / len(by_lane) if by_lane else math.nan
     return EvalResult(
         summary=summary,
         per_trial=per_trial,

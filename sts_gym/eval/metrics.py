@@ -147,10 +147,12 @@ def summarise(
     terminated: Tensor,
     success: Tensor,
     num_lanes: int,
+    percentages: Mapping[str, Tensor] | None = None,
 ) -> dict:
     """Per-lane and overall table (reporting; host sync).
 
-    ``success_pct`` / ``fall_pct`` use every trial of a lane; the other metrics
+    ``success_pct`` / ``fall_pct``, and each ``percentages`` entry ({key: (N,) bool per trial}, reported under that
+    key), are the share (%) of every trial of a lane; the other metrics
     (``per_trial`` keys, typically :data:`METRIC_KEYS` [2:]) are NaN-aware means over the
     trials that were not terminated early. ``overall`` is the NaN-aware mean of the per-lane
     figures over lanes that have trials. Lanes also carry ``n_trials``.
@@ -160,7 +162,8 @@ def summarise(
     """
     lane = lane.detach().long().cpu()
     term = terminated.detach().bool().cpu()
-    succ = success.detach().bool().cpu()
+    flags = {"success_pct": success, "fall_pct": terminated, **(percentages or {})}
+    flags = {k: v.detach().bool().cpu() for k, v in flags.items()}
     trials = {k: v.detach().cpu() for k, v in per_trial.items()}
     keys = list(_MEAN_KEYS) + [k for k in trials if k not in _MEAN_KEYS and k not in METRIC_KEYS]
 
@@ -170,10 +173,9 @@ def summarise(
         n = int(sel.sum())
         row: dict[str, float] = {"n_trials": float(n)}
         if n == 0:
-            row.update({k: math.nan for k in ("success_pct", "fall_pct", *keys)})
+            row.update({k: math.nan for k in (*flags, *keys)})
         else:
-            row["success_pct"] = 100.0 * float(succ[sel].double().mean())
-            row["fall_pct"] = 100.0 * float(term[sel].double().mean())
+            row.update({k: 100.0 * float(f[sel].double().mean()) for k, f in flags.items()})
             kept = sel & ~term
             for k in keys:
                 row[k] = _nanmean(trials[k][kept]) if k in trials else math.nan
@@ -181,7 +183,7 @@ def summarise(
 
     present = [r for r in lanes.values() if r["n_trials"] > 0]
     overall: dict[str, float] = {"n_trials": float(sum(r["n_trials"] for r in present))}
-    for k in ("success_pct", "fall_pct", *keys):
+    for k in (*flags, *keys):
         overall[k] = _nanmean(torch.tensor([r[k] for r in present], dtype=torch.float64))
     return {"lanes": lanes, "overall": overall}
 
