@@ -120,12 +120,12 @@ class TrialAccumulator:
         head = env.head_height
         reached = act & (head >= p.head_gate) & (self.first_stand < 0)
         self.first_stand.copy_(torch.where(reached, self.step_index, self.first_stand))
-        still_above_gate = (head > p.head_gate) & (
+        above_gate_and_still = (head > p.head_gate) & (
             torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
-        balanced = still_above_gate & (env.trunk_tilt.abs() < p.trunk_tilt_max)
+        balanced = above_gate_and_still & (env.trunk_tilt.abs() < p.trunk_tilt_max)
         run = torch.where(balanced, self.balanced_run + 1, torch.zeros_like(self.balanced_run))
         self.balanced_run = torch.where(act, run, self.balanced_run)
-        released = still_above_gate & (released_tilt(env.sim.xquat[:, env.root_body]) < p.trunk_tilt_max) & inside
+        released = above_gate_and_still & (released_tilt(env.sim.xquat[:, env.root_body]) < p.trunk_tilt_max) & inside
         run = torch.where(released, self.balanced_run_released + 1, torch.zeros_like(run))
         self.balanced_run_released = torch.where(act, run, self.balanced_run_released)
         self.q_prev = q.clone()
