@@ -16,7 +16,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
 from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate
 from sts_gym.eval.result import SCHEMA
-from sts_gym.eval.trials import Protocol, released_tilt
+from sts_gym.eval.trials import Protocol, released_test_failures, released_tilt
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sim.mujoco_c import MujocoCSim
@@ -132,6 +132,38 @@ def test_streaming_sums_match_metrics_on_the_full_trajectory(traced):
         tr["head_height"], tr["com_vel"][..., :2], tr["trunk_tilt"], r.terminated, p.head_gate, 50
     )
     assert torch.equal(success, r.success)
+
+
+def test_final_second_figures_match_the_trajectory(traced):
+    """The released test's parts over the protocol's final second, per trial, against the recorded trajectory:
+    the largest pelvis tilt and the capture point's share inside, NaN for a trial that did not live through it."""
+    r, tr = traced, traced.trace
+    alive, final = tr["alive"].bool(), r.meta["protocol"]["final_window_steps"]
+    start = TRACE_STEPS - final
+    window = alive[start:]
+    whole = (window.sum(dim=0) == final) if len(alive) == TRACE_STEPS else torch.zeros(2, dtype=torch.bool)
+    tilt = torch.stack([released_tilt(tr["pelvis_quat"][t]) for t in range(start, len(alive))])
+    cp = torch.stack([capture_point(tr["com"][t], tr["com_vel"][t]) for t in range(start, len(alive))])
+    inside = torch.stack([point_in_support_polygon(cp[i], tr["touch_pos"][start + i, :, :8, :2],
+                                                   tr["foot_corner_contact"][start + i]) for i in range(len(cp))])
+    nan = torch.full((2,), math.nan)
+    torch.testing.assert_close(r.per_trial["released_tilt_final_max"], torch.where(whole, tilt.max(dim=0).values, nan),
+                               equal_nan=True)
+    torch.testing.assert_close(r.per_trial["capture_inside_final"],
+                               torch.where(whole, inside.float().mean(dim=0), nan), equal_nan=True)
+    assert r.released_test["our_successes"] == int(r.success.sum()) == 0
+    assert r.released_test["pelvis_tilt_final_max_of_ours_rad"] is None
+
+
+def test_released_test_failures_say_which_part_fails():
+    success = torch.tensor([True, True, True, False, True])
+    released = torch.tensor([False, False, True, False, False])
+    tilt = torch.tensor([0.52, 0.45, 0.10, 0.90, 0.30])
+    capture = torch.tensor([1.0, 0.98, 1.0, 0.0, 0.5])
+    out = released_test_failures(success, released, tilt, capture, 0.4)
+    assert out["our_successes"] == 4 and out["released_successes"] == 1
+    assert out["ours_failing_tilt"] == 2 and out["ours_failing_capture_point"] == 2
+    assert out["pelvis_tilt_final_max_of_ours_rad"] == pytest.approx({"min": 0.10, "median": 0.375, "max": 0.52})
 
 
 def test_released_tilt_is_the_larger_of_pelvis_roll_and_pitch():

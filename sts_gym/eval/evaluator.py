@@ -27,7 +27,7 @@ from torch import Tensor
 from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
 from sts_gym.eval.result import EvalResult
-from sts_gym.eval.trials import Protocol, TrialAccumulator, run_trials
+from sts_gym.eval.trials import Protocol, TrialAccumulator, released_test_failures, run_trials
 from sts_gym.sim import BACKENDS as SIM_BACKENDS
 from sts_gym.sts.poses.generator import generate
 from sts_gym.sts.poses.library import PoseLibrary, read_library_file
@@ -335,8 +335,9 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
     per_trial = {k: v.cpu() for k, v in acc.per_trial().items()}
     terminated, success = acc.terminated.cpu(), acc.success().cpu()
     lane, poses, num_lanes = layout.lane.cpu(), layout.poses, layout.num_lanes
+    released = acc.success_released_test().cpu()
     summary = metrics.summarise(per_trial, lane, terminated, success, num_lanes,
-                                percentages={"success_released_test_pct": acc.success_released_test()})
+                                percentages={"success_released_test_pct": released})
     for k, row in summary["lanes"].items():
         row["seat_height_nominal"] = float(poses.lane_heights[int(k)])
     return EvalResult(
@@ -352,6 +353,8 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         trace={k: v.cpu() for k, v in acc.stacked_trace().items()},
         trace_envs=[] if layout.trace_envs is None else layout.trace_envs.cpu().tolist(),
         joints_past_range=_joints_past_range(acc, env.joint_names),
+        released_test=released_test_failures(success, released, per_trial["released_tilt_final_max"],
+                                             per_trial["capture_inside_final"], request.protocol.trunk_tilt_max),
         meta=_meta(request, env, policy, num_lanes, acc, times),
         env_info={
             "mj_model": env.mj_model, "seat_geom": env.seat_geom, "joint_names": list(env.joint_names),

@@ -35,6 +35,8 @@ class EvalResult:
     trace_envs: list[int] = field(default_factory=list)
     # {joint: share of all trial steps past its range}, largest first, joints that never left it left out
     joints_past_range: dict[str, float] = field(default_factory=dict)
+    # why our successes fail the released evaluator's test (`trials.released_test_failures`); empty if not computed
+    released_test: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     env_info: dict = field(default_factory=dict, repr=False)  # what the figures need from the env (not saved)
 
@@ -54,13 +56,22 @@ class EvalResult:
         if released is not None:
             lanes = " / ".join(f"{r['success_released_test_pct']:.0f}" for r in self.summary["lanes"].values())
             notes.append(f"Success by the paper's released evaluator's test (trunk tilt from the pelvis, capture point "
-                         f"inside the support polygon): {released:.1f}% (per lane {lanes})")
+                         f"inside the support polygon): {released:.1f}% (per lane {lanes})" + self._released_why())
         if self.joints_past_range:
             shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
             notes.append(f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): "
                          f"{shares}")
         table = metrics.markdown_table(self.table_rows(name))
         return "\n\n".join([table.rstrip(), *notes])
+
+    def _released_why(self) -> str:
+        r = self.released_test
+        if not r or not r["our_successes"]:
+            return ""
+        spread = r["pelvis_tilt_final_max_of_ours_rad"]
+        return (f"; of our {r['our_successes']} successes, {r['ours_failing_tilt']} fail its tilt limit of "
+                f"{r['tilt_max_rad']:g} rad (the final second's largest pelvis tilt: median {spread['median']:.2f}, "
+                f"{spread['min']:.2f}-{spread['max']:.2f} rad) and {r['ours_failing_capture_point']} its capture point")
 
     def to_json(self, name: str = "Full") -> dict:
         trials = {
@@ -79,6 +90,7 @@ class EvalResult:
             "summary": self.summary,
             "table_markdown": self.markdown(name),
             "joints_past_range": self.joints_past_range,
+            "released_test": self.released_test,
             "trials": trials,
         }
         return _json_safe(out)

@@ -46,6 +46,33 @@ def released_tilt(pelvis_quat: Tensor) -> Tensor:
     return torch.maximum(torch.asin(g[:, 1]).abs(), torch.asin(g[:, 0]).abs())
 
 
+# Per-trial figures of the protocol's final second, beside Table 3's: the largest `released_tilt` (rad) and the
+# share of steps with the capture point inside the support polygon, the two parts of the released test ours lacks.
+FINAL_SECOND_KEYS = ("released_tilt_final_max", "capture_inside_final")
+
+
+def released_test_failures(success: Tensor, released_success: Tensor, tilt_final_max: Tensor,
+                           capture_inside_final: Tensor, tilt_max: float) -> dict:
+    """Why the trials that pass our balanced-success test fail the released evaluator's (host; for the report):
+    counts of our successes, of the released test's, of ours with the final second's pelvis tilt at or past
+    `tilt_max` and of ours with the capture point outside at any final-second step, and the spread (rad) of the
+    final second's largest pelvis tilt over our successes (None where there are none)."""
+    ours = success.bool().cpu()
+    tilt, cp = tilt_final_max.cpu()[ours], capture_inside_final.cpu()[ours]
+    spread = None
+    if ours.any():
+        q = torch.quantile(tilt.double(), torch.tensor([0.0, 0.5, 1.0], dtype=torch.float64))
+        spread = {"min": float(q[0]), "median": float(q[1]), "max": float(q[2])}
+    return {
+        "our_successes": int(ours.sum()),
+        "released_successes": int(released_success.bool().sum()),
+        "ours_failing_tilt": int((tilt >= tilt_max).sum()),
+        "ours_failing_capture_point": int((cp < 1.0).sum()),
+        "tilt_max_rad": float(tilt_max),
+        "pelvis_tilt_final_max_of_ours_rad": spread,
+    }
+
+
 @dataclass
 class Protocol:
     """Thresholds of the paper's evaluation (g1_29dof_figures.json, paper_protocol_figures)."""
@@ -86,6 +113,12 @@ class TrialAccumulator:
         self.first_stand = torch.full((n,), -1, dtype=torch.long, device=dev)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
         self.balanced_run_released = zeros(torch.long)  # the same by the test of the paper's released evaluator
+        # Why a trial fails the released test, over the protocol's final second (steps final_start..steps-1, where
+        # every trial that times out spends it): the largest released tilt and the steps with the capture point in.
+        self.final_start = protocol.steps - self.final_steps
+        self.final_alive_steps = zeros()
+        self.final_released_tilt_max = zeros()
+        self.final_capture_inside_steps = zeros()
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
         self.trace_envs = None if trace_envs is None else torch.as_tensor(trace_envs, device=dev).long()
         # (protocol.steps, K, ...) per key, written at row step_index (no list grows inside the step).
@@ -125,9 +158,15 @@ class TrialAccumulator:
         balanced = above_gate_and_still & (env.trunk_tilt.abs() < p.trunk_tilt_max)
         run = torch.where(balanced, self.balanced_run + 1, torch.zeros_like(self.balanced_run))
         self.balanced_run = torch.where(act, run, self.balanced_run)
-        released = above_gate_and_still & (released_tilt(env.sim.xquat[:, env.root_body]) < p.trunk_tilt_max) & inside
+        pelvis_tilt = released_tilt(env.sim.xquat[:, env.root_body])
+        released = above_gate_and_still & (pelvis_tilt < p.trunk_tilt_max) & inside
         run = torch.where(released, self.balanced_run_released + 1, torch.zeros_like(run))
         self.balanced_run_released = torch.where(act, run, self.balanced_run_released)
+        in_final = act & (self.step_index >= self.final_start)
+        self.final_alive_steps += in_final.float()
+        self.final_released_tilt_max = torch.where(
+            in_final, torch.maximum(self.final_released_tilt_max, pelvis_tilt), self.final_released_tilt_max)
+        self.final_capture_inside_steps += (in_final & inside).float()
         self.q_prev = q.clone()
 
         if self.trace_envs is not None:
@@ -145,7 +184,7 @@ class TrialAccumulator:
     def _trace_values(self, env) -> dict[str, Tensor]:
         i = self.trace_envs
         values = {
-            "qpos": env.sim.qpos, "dof_pos": env.dof_pos, "dof_vel": env.dof_vel, "actions": env.actions,
+            "qpos": env.sim.qpos, "pelvis_quat": env.sim.xquat[:, env.root_body], "dof_pos": env.dof_pos, "dof_vel": env.dof_vel, "actions": env.actions,
             "torques_cmd": env.torques_cmd, "applied_torques": env.applied_torques, "head_height": env.head_height,
             "com": env.com, "com_vel": env.com_vel, "trunk_tilt": env.trunk_tilt, "touch_force": env.touch_force,
             "touch_pos": env.touch_pos, "foot_corner_contact": env.foot_corner_contact, "cop": env.cop,
@@ -166,12 +205,17 @@ class TrialAccumulator:
         return ~self.terminated & self.timed_out & (self.balanced_run_released >= self.final_steps)
 
     def per_trial(self) -> dict[str, Tensor]:
-        """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]` (NaN where undefined)."""
+        """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]`, and the final second's
+        `FINAL_SECOND_KEYS` (NaN where undefined: a trial that did not live through the final second)."""
         n = self.alive_steps
         out = {k: v / n for k, v in self.sums.items() if k != "energy_J"}
         out["energy_J"] = self.sums["energy_J"].clone()
         t = (self.first_stand + 1).float() * self.dt
-        out["t_stand_s"] = torch.where(self.first_stand >= 0, t, torch.full_like(t, math.nan))
+        nan = torch.full_like(t, math.nan)
+        out["t_stand_s"] = torch.where(self.first_stand >= 0, t, nan)
+        whole = self.final_alive_steps >= self.final_steps
+        out["released_tilt_final_max"] = torch.where(whole, self.final_released_tilt_max, nan)
+        out["capture_inside_final"] = torch.where(whole, self.final_capture_inside_steps / self.final_steps, nan)
         return out
 
     def joints_past_range(self) -> Tensor:
