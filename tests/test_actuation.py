@@ -8,7 +8,8 @@ import pytest
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.robots.g1 import PAPER_KV
-from sts_gym.utils.actuation import holding_torques, steady_authority
+from sts_gym.envs.base.terms import TaskConfigError
+from sts_gym.utils.actuation import action_scales, holding_torques, steady_authority
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 
@@ -33,7 +34,8 @@ def holding_need(env) -> np.ndarray:
 
 def _authority(task: str) -> np.ndarray:
     cfg, _ = task_registry.get_cfgs(task)
-    return steady_authority(cfg.control.kp, cfg.control.action_scale, cfg.curriculum.beta_min)
+    scales = action_scales(cfg.control.action_scale, cfg.control.action_scale_by_joint, cfg.asset.joint_names)
+    return steady_authority(cfg.control.kp, scales, cfg.curriculum.beta_min)
 
 
 def test_the_model_gets_the_configured_gains_damping_and_armature(env):
@@ -70,6 +72,34 @@ def test_unitree_gains_cannot_hold_the_ankles(env, holding_need):
     auth = _authority("g1_sts_unitree")[LEG_JOINTS]
     short = [env.joint_names[j] for j in range(12) if auth[j] < holding_need[j]]
     assert {"left_ankle_pitch_joint", "right_ankle_pitch_joint"} <= set(short)
+
+
+def test_action_scale_by_joint_replaces_only_the_named_joints():
+    args = get_args(["--num_envs", "1", "--device", "cpu", "--set",
+                     "control.action_scale_by_joint={'waist_pitch_joint': 0.06, 'left_knee_joint': 0.3}"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    expected = list(cfg.control.action_scale)
+    expected[env.joint_names.index("waist_pitch_joint")] = 0.06
+    expected[env.joint_names.index("left_knee_joint")] = 0.3
+    np.testing.assert_allclose(env.action_scale.numpy(), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("by_joint, match", [
+    ({"waist_pich_joint": 0.06}, r"names no actuated joint: 'waist_pich_joint'; known: left_hip_pitch_joint"),
+    ({"waist_pitch_joint": 0.0}, r"gives waist_pitch_joint 0.0: an action scale must be a positive number"),
+    ({"waist_pitch_joint": "big"}, r"gives waist_pitch_joint 'big'"),
+    (0.06, r"must be a dict \{joint name: rad per unit action\}, got 0.06"),
+])
+def test_action_scale_by_joint_refuses_what_it_cannot_apply(by_joint, match):
+    with pytest.raises(ValueError, match=match):
+        action_scales([0.1] * 29, by_joint, task_registry.get_cfgs("g1_sts")[0].asset.joint_names)
+
+
+def test_a_misspelt_joint_fails_the_env_before_it_is_built():
+    args = get_args(["--num_envs", "1", "--device", "cpu", "--set", "control.action_scale_by_joint={'waist': 0.06}"])
+    with pytest.raises(TaskConfigError, match=r"cfg.control.action_scale_by_joint names no actuated joint: 'waist'"):
+        task_registry.make_env("g1_sts", args=args)
 
 
 def test_holding_torque_scales_with_gravity(env):

@@ -46,6 +46,18 @@ def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):
                      "sim.substeps": (5, 10)}
 
 
+def test_a_per_joint_action_scale_is_compared_whole_and_the_flag_sets_it_back(tmp_path, capsys):
+    ckpt = _run_folder(tmp_path, control__action_scale_by_joint={"waist_pitch_joint": 0.06})
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    assert trained_config_differences(ckpt, cfg) == [
+        {"key": "control.action_scale_by_joint", "trained": {"waist_pitch_joint": 0.06}, "now": {}}]
+    warn_if_trained_differently(ckpt, cfg, "play")
+    assert capsys.readouterr().err.rstrip().endswith(
+        """add: --set 'control.action_scale_by_joint={'"'"'waist_pitch_joint'"'"': 0.06}'""")
+    cfg.control.action_scale_by_joint = {"waist_pitch_joint": 0.06}
+    assert trained_config_differences(ckpt, cfg) == []
+
+
 def test_no_saved_config_or_an_unreadable_one_is_no_difference(tmp_path, capsys):
     ckpt = tmp_path / "model_1.pt"
     cfg, _ = task_registry.get_cfgs("g1_sts")

@@ -6,8 +6,29 @@ a joint whose pose needs more than that sags, whatever the policy does.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import mujoco
 import numpy as np
+
+
+def action_scales(action_scale: Sequence[float], by_joint: Mapping[str, float],
+                  joint_names: Sequence[str]) -> list[float]:
+    """(nu,) `action_scale` with `by_joint`'s entries ({joint name: rad per unit action}) in place of those joints'.
+
+    Raises ValueError naming an unknown joint (and the known ones) or a scale that is not a positive number."""
+    if not isinstance(by_joint, Mapping):
+        raise ValueError(f"must be a dict {{joint name: rad per unit action}}, got {by_joint!r}")
+    names = list(joint_names)
+    unknown = [j for j in by_joint if j not in names]
+    if unknown:
+        raise ValueError(f"names no actuated joint: {', '.join(map(repr, unknown))}; known: {', '.join(names)}")
+    out = [float(v) for v in action_scale]
+    for joint, value in by_joint.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ValueError(f"gives {joint} {value!r}: an action scale must be a positive number (rad per unit action)")
+        out[names.index(joint)] = float(value)
+    return out
 
 
 def steady_authority(kp: np.ndarray, action_scale: np.ndarray, beta: float) -> np.ndarray:

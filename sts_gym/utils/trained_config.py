@@ -22,6 +22,9 @@ SAVED_ENV_CFG = "env_cfg.json"
 # The robot and its physics. The rest (rewards, curriculum, episode length, observation noise) is the evaluation
 # protocol's to set, or does not change what an action does.
 COMPARED = {"asset": None, "control": None, "sim": ("dt", "substeps")}
+# Dict-valued fields compared whole, a missing one read as {} (a run saved before the field had none of it): by
+# leaves, an entry that only one side has would never be compared.
+WHOLE_MAPPINGS = ("control.action_scale_by_joint",)
 
 
 def saved_env_cfg(checkpoint: Path) -> dict | None:
@@ -39,7 +42,7 @@ def saved_env_cfg(checkpoint: Path) -> dict | None:
 
 
 def _leaves(node: Any, prefix: str) -> dict[str, Any]:
-    if isinstance(node, dict):
+    if isinstance(node, dict) and prefix not in WHOLE_MAPPINGS:
         out: dict[str, Any] = {}
         for k, v in node.items():
             out.update(_leaves(v, f"{prefix}.{k}"))
@@ -62,6 +65,10 @@ def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
     for section, fields in COMPARED.items():
         trained_leaves = _leaves(saved.get(section, {}), section)
         now_leaves = _leaves(now.get(section, {}), section)
+        for key in WHOLE_MAPPINGS:
+            if key.startswith(f"{section}.") and section in saved and (key in trained_leaves or key in now_leaves):
+                trained_leaves.setdefault(key, {})
+                now_leaves.setdefault(key, {})
         for key in sorted(trained_leaves.keys() & now_leaves.keys()):
             if fields is not None and key.split(".", 1)[1] not in fields:
                 continue

@@ -26,6 +26,7 @@ from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
 from sts_gym.envs.base.terms import (TaskConfigError, bind_observation_terms, bind_termination_terms,
                                      check_noise_scales, check_robot_fields)
 from sts_gym.robots.foot_contacts import FootContactError, FootSpheres, load_with_foot_spheres
+from sts_gym.utils.actuation import action_scales
 from sts_gym.utils.errors import UserError
 from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
@@ -156,7 +157,11 @@ class Humanoid(BaseTask):
         self.torque_limits = torch.as_tensor(mjm.actuator_forcerange[:, 1], dtype=torch.float32, device=dev)
         self.kp = torch.as_tensor(self.cfg.control.kp, dtype=torch.float32, device=dev)
         self.kd = torch.as_tensor(self.cfg.control.kd, dtype=torch.float32, device=dev)
-        self.action_scale = torch.as_tensor(self.cfg.control.action_scale, dtype=torch.float32, device=dev)
+        try:
+            scales = action_scales(self.cfg.control.action_scale, self.cfg.control.action_scale_by_joint, names)
+        except ValueError as e:
+            raise TaskConfigError(f"cfg.control.action_scale_by_joint {e}") from None
+        self.action_scale = torch.as_tensor(scales, dtype=torch.float32, device=dev)
         self.root_body = body_id(mjm, a.root_body)
         self.torso_body = body_id(mjm, a.torso_body)
         self.foot_bodies = torch.tensor([body_id(mjm, b) for b in a.foot_bodies], device=dev)  # an index on the device

@@ -41,6 +41,9 @@ class HumanoidCfg(BaseConfig):
     class control:
         # u = clip(q + a * action_scale * beta_max, q_min + m, q_max - m); tau = kp (u - q) - kd qdot in the physics
         action_scale: list[float] = []
+        # {joint name: rad per unit action} in place of those joints' action_scale entries, e.g.
+        # --set "control.action_scale_by_joint={'waist_pitch_joint': 0.06}"
+        action_scale_by_joint: dict[str, float] = {}
         kp: list[float] = []
         kd: list[float] = []
         joint_armature: float | None = None  # on every actuated joint; None keeps the model file's
