@@ -56,6 +56,8 @@ def test_variant_specs():
     assert side_by_side.parse_variant("base") == ("base", [])
     assert side_by_side.parse_variant("g:curriculum.mode='global',env.num_envs=8") == (
         "g", ["curriculum.mode='global'", "env.num_envs=8"])
+    assert side_by_side.parse_variant("w:control.action_scale_by_joint={'a': 0.06, 'b': 0.1},x.y=[1, 2],z='p,q'") == (
+        "w", ["control.action_scale_by_joint={'a': 0.06, 'b': 0.1}", "x.y=[1, 2]", "z='p,q'"])
     with pytest.raises(ValueError, match="the name must be"):
         side_by_side.parse_variant("a b:x=1")
     with pytest.raises(ValueError, match="expected KEY=VALUE"):

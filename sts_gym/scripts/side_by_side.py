@@ -40,12 +40,31 @@ FINAL_TAGS = ("Curriculum/level_mean", "Curriculum/top_level_fraction", "Curricu
               "Train/mean_reward", "Train/mean_episode_length")
 
 
+def _split_top_level(text: str) -> list[str]:
+    """`text` split at the commas outside brackets and quotes (a list or dict value keeps its own commas)."""
+    parts, depth, quote, start = [], 0, "", 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return [p for p in (*parts, text[start:]) if p]
+
+
 def parse_variant(spec: str) -> tuple[str, list[str]]:
-    """``"name:a.b=1,c=2"`` -> ("name", ["a.b=1", "c=2"]); each override is checked for KEY=VALUE form."""
+    """``"name:a.b=1,c=2"`` -> ("name", ["a.b=1", "c=2"]); each override is checked for KEY=VALUE form. A value's
+    own commas (a list, a dict) stay in it: ``"w:x={'a': 1, 'b': 2},y=[1, 2]"`` gives two overrides."""
     name, _, rest = spec.partition(":")
     if not name or not all(ch.isalnum() or ch in "_-" for ch in name):
         raise ValueError(f"--variant {spec!r}: the name must be letters, digits, '_' or '-'")
-    overrides = [o for o in rest.split(",") if o] if rest else []
+    overrides = _split_top_level(rest) if rest else []
     for o in overrides:
         parse_override(o)
     return name, overrides
