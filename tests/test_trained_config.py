@@ -11,6 +11,7 @@ import sts_gym.envs  # noqa: F401
 from sts_gym.eval.evaluator import Protocol, evaluate
 from sts_gym import STS_GYM_ROOT
 from sts_gym.utils.task_registry import task_registry, write_run_configs
+from sts_gym.utils.actuation import action_scales
 from sts_gym.utils.trained_config import trained_config_differences, warn_if_trained_differently
 
 SHIPPED = Path(STS_GYM_ROOT) / "resources" / "policies"
@@ -46,15 +47,20 @@ def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):
                      "sim.substeps": (5, 10)}
 
 
-def test_a_per_joint_action_scale_is_compared_whole_and_the_flag_sets_it_back(tmp_path, capsys):
-    ckpt = _run_folder(tmp_path, control__action_scale_by_joint={"waist_pitch_joint": 0.06})
+def test_action_scales_compare_by_value_whichever_way_they_were_given(tmp_path, capsys):
     cfg, _ = task_registry.get_cfgs("g1_sts")
-    assert trained_config_differences(ckpt, cfg) == [
-        {"key": "control.action_scale_by_joint", "trained": {"waist_pitch_joint": 0.06}, "now": {}}]
+    waist = cfg.asset.joint_names.index("waist_pitch_joint")
+    now = action_scales(cfg.control.action_scale, cfg.control.action_scale_by_joint, cfg.asset.joint_names)
+    doubled = list(now)
+    doubled[waist] = 2 * now[waist]
+    ckpt = _run_folder(tmp_path, control__action_scale=doubled, control__action_scale_by_joint={})
+    (found,) = trained_config_differences(ckpt, cfg)
+    assert found["key"] == "control.action_scale" and found["trained"] == doubled
+    cfg.control.action_scale_by_joint = {"waist_pitch_joint": now[waist]}
     warn_if_trained_differently(ckpt, cfg, "play")
-    assert capsys.readouterr().err.rstrip().endswith(
-        """add: --set 'control.action_scale_by_joint={'"'"'waist_pitch_joint'"'"': 0.06}'""")
-    cfg.control.action_scale_by_joint = {"waist_pitch_joint": 0.06}
+    err = capsys.readouterr().err.rstrip()
+    assert "--set 'control.action_scale=[" in err and err.endswith("--set 'control.action_scale_by_joint={}'")
+    cfg.control.action_scale_by_joint = {"waist_pitch_joint": doubled[waist]}  # the same scales, given by name
     assert trained_config_differences(ckpt, cfg) == []
 
 

@@ -184,7 +184,8 @@ class TrialAccumulator:
     def _trace_values(self, env) -> dict[str, Tensor]:
         i = self.trace_envs
         values = {
-            "qpos": env.sim.qpos, "pelvis_quat": env.sim.xquat[:, env.root_body], "dof_pos": env.dof_pos, "dof_vel": env.dof_vel, "actions": env.actions,
+            "qpos": env.sim.qpos, "pelvis_quat": env.sim.xquat[:, env.root_body], "dof_pos": env.dof_pos,
+            "dof_vel": env.dof_vel, "actions": env.actions,
             "torques_cmd": env.torques_cmd, "applied_torques": env.applied_torques, "head_height": env.head_height,
             "com": env.com, "com_vel": env.com_vel, "trunk_tilt": env.trunk_tilt, "touch_force": env.touch_force,
             "touch_pos": env.touch_pos, "foot_corner_contact": env.foot_corner_contact, "cop": env.cop,

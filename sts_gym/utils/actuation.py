@@ -26,7 +26,8 @@ def action_scales(action_scale: Sequence[float], by_joint: Mapping[str, float],
     out = [float(v) for v in action_scale]
     for joint, value in by_joint.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise ValueError(f"gives {joint} {value!r}: an action scale must be a positive number (rad per unit action)")
+            raise ValueError(f"gives {joint} {value!r}: an action scale must be a positive number "
+                             "(rad per unit action)")
         out[names.index(joint)] = float(value)
     return out
 

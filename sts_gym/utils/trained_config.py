@@ -16,15 +16,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sts_gym.utils.actuation import action_scales
 from sts_gym.utils.configs import class_to_dict, json_default
 
 SAVED_ENV_CFG = "env_cfg.json"
 # The robot and its physics. The rest (rewards, curriculum, episode length, observation noise) is the evaluation
 # protocol's to set, or does not change what an action does.
 COMPARED = {"asset": None, "control": None, "sim": ("dt", "substeps")}
-# Dict-valued fields compared whole, a missing one read as {} (a run saved before the field had none of it): by
-# leaves, an entry that only one side has would never be compared.
-WHOLE_MAPPINGS = ("control.action_scale_by_joint",)
 
 
 def saved_env_cfg(checkpoint: Path) -> dict | None:
@@ -42,7 +40,7 @@ def saved_env_cfg(checkpoint: Path) -> dict | None:
 
 
 def _leaves(node: Any, prefix: str) -> dict[str, Any]:
-    if isinstance(node, dict) and prefix not in WHOLE_MAPPINGS:
+    if isinstance(node, dict):
         out: dict[str, Any] = {}
         for k, v in node.items():
             out.update(_leaves(v, f"{prefix}.{k}"))
@@ -54,21 +52,31 @@ def _plain(env_cfg: Any) -> dict:
     return json.loads(json.dumps(class_to_dict(env_cfg), default=json_default))
 
 
+def _effective(cfg: dict) -> dict:
+    """`cfg` with control.action_scale_by_joint folded into control.action_scale: the same scales compare equal
+    whichever way they were given (a run saved before the field existed has none)."""
+    control = dict(cfg.get("control", {}))
+    by_joint = control.pop("action_scale_by_joint", None) or {}
+    names = cfg.get("asset", {}).get("joint_names")
+    if "action_scale" in control and names:
+        try:
+            control["action_scale"] = action_scales(control["action_scale"], by_joint, names)
+        except ValueError:  # not foldable: compare the fields as they are
+            control["action_scale_by_joint"] = by_joint
+    return {**cfg, "control": control}
+
+
 def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
     """[{"key", "trained", "now"}] for each compared field whose value in the checkpoint's saved env config differs
     from `env_cfg`'s (empty when nothing is saved beside it)."""
     saved = saved_env_cfg(checkpoint)
     if saved is None:
         return []
-    now = _plain(env_cfg)
+    saved, now = _effective(saved), _effective(_plain(env_cfg))
     out = []
     for section, fields in COMPARED.items():
         trained_leaves = _leaves(saved.get(section, {}), section)
         now_leaves = _leaves(now.get(section, {}), section)
-        for key in WHOLE_MAPPINGS:
-            if key.startswith(f"{section}.") and section in saved and (key in trained_leaves or key in now_leaves):
-                trained_leaves.setdefault(key, {})
-                now_leaves.setdefault(key, {})
         for key in sorted(trained_leaves.keys() & now_leaves.keys()):
             if fields is not None and key.split(".", 1)[1] not in fields:
                 continue
@@ -84,6 +92,8 @@ def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> li
         lines = [f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
                  for d in differences]
         flags = " ".join(_set_flag(d["key"], d["trained"]) for d in differences)
+        if any(d["key"] == "control.action_scale" for d in differences) and env_cfg.control.action_scale_by_joint:
+            flags += " " + _set_flag("control.action_scale_by_joint", {})  # the trained scales are the whole list
         print(f"[{tool}] WARNING: {Path(checkpoint).parent / SAVED_ENV_CFG} says this policy was trained on another "
               f"robot than the one it is about to run on:\n" + "\n".join(lines) +
               f"\n[{tool}] to roll it out as trained, add: {flags}", file=sys.stderr)
