@@ -40,6 +40,10 @@ class G1StsCfg(HumanoidCfg):
         # range by 0.1-25 mrad on MuJoCo's soft limit. 0.02 rad inside, the same policy's mean per-trial S_q went
         # from 0.32 to 0.62 (16 CPU trials; README).
         target_limit_margin = 0.02
+        # Not the paper's 0.03: at beta 0.6 the waist pitch holds 200 x 0.03 x 0.6 = 3.6 N m, and an upright torso
+        # over an upright pelvis needs a median 6.1 N m there (holding_torques, 16 standing references), so the
+        # policy rested the waist on its forward stop and tilted the pelvis back 0.53 rad (README). 0.06: 7.2 N m.
+        action_scale_by_joint = {"waist_pitch_joint": 0.06}
 
     class termination(HumanoidCfg.termination):
         class terms:
@@ -144,11 +148,11 @@ class G1StsCfg(HumanoidCfg):
             # standing (rho >= 0.8)
             head_height_stand = RewardTerm(6.0, stage="standing", params={"k": 30.0})
             torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
-            # Not the paper's; off. The paper's released evaluator reads the trunk tilt of its success test off the
-            # pelvis. The shipped policy stands with its torso upright over a pelvis tilted back by 0.52 rad, which
-            # rests the waist pitch on its stop (S_q) and fails that test in every trial. k 5, not torso_pitch's 20:
-            # at 0.52 rad exp(-20 x^2) is 0.005 and all but flat.
-            pelvis_pitch = RewardTerm(0.0, stage="standing", params={"k": 5.0})
+            # Not the paper's. The paper's released evaluator reads the trunk tilt of its success test off the
+            # pelvis. Iteration 1015 stood with its torso upright over a pelvis tilted back by 0.53 rad, which
+            # rested the waist pitch on its stop (S_q) and failed that test in every trial. k 5, not torso_pitch's
+            # 20: at 0.53 rad exp(-20 x^2) is 0.004 and all but flat. The shipped policy was trained on with it.
+            pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
             pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
             pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
