@@ -1,6 +1,7 @@
 """g1_sts's rewards pinned: the per-term sums of a short fixed CPU trajectory, as the code gave them before the
 reward terms became one spec each (RewardTerm). A change to any weight, stage, coefficient or term function, or
-to the return scaler, moves these numbers."""
+to the return scaler, moves these numbers. They were taken before g1_sts doubled the waist pitch's action scale
+and turned `pelvis_pitch` on: the test sets both back, so it still pins every other term."""
 
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ TOL = dict(rel=1e-6, abs=1e-6)
 
 def test_g1_sts_reward_sums_are_pinned():
     cfg, _ = task_registry.get_cfgs("g1_sts")
+    cfg.control.action_scale_by_joint = {}
+    cfg.rewards.terms.pelvis_pitch.weight = 0.0
     args = get_args(["--num_envs", "2", "--device", "cpu", "--seed", "3"])
     env, _ = task_registry.make_env("g1_sts", args=args, env_cfg=cfg)
     q = env.sim.qpos.clone()
