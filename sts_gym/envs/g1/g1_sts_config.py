@@ -150,7 +150,7 @@ class G1StsCfg(HumanoidCfg):
             torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
             # Not the paper's. The paper's released evaluator reads the trunk tilt of its success test off the
             # pelvis. Iteration 1015 stood with its torso upright over a pelvis tilted back by 0.53 rad, which
-            # rested the waist pitch on its stop (S_q) and failed that test in every trial. k 5, not torso_pitch's
+            # rested the waist pitch on its stop (S_q) and failed that test in 398 of 400 trials. k 5, not torso_pitch's
             # 20: at 0.53 rad exp(-20 x^2) is 0.004 and all but flat. The shipped policy was trained on with it.
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
