@@ -46,11 +46,6 @@ def released_tilt(pelvis_quat: Tensor) -> Tensor:
     return torch.maximum(torch.asin(g[:, 1]).abs(), torch.asin(g[:, 0]).abs())
 
 
-# Per-trial figures of the protocol's final second, beside Table 3's: the largest `released_tilt` (rad) and the
-# share of steps with the capture point inside the support polygon, the two parts of the released test ours lacks.
-FINAL_SECOND_KEYS = ("released_tilt_final_max", "capture_inside_final")
-
-
 def released_test_failures(success: Tensor, released_success: Tensor, tilt_final_max: Tensor,
                            capture_inside_final: Tensor, tilt_max: float) -> dict:
     """Why the trials that pass our balanced-success test fail the released evaluator's (host; for the report):
@@ -116,7 +111,6 @@ class TrialAccumulator:
         # Why a trial fails the released test, over the protocol's final second (steps final_start..steps-1, where
         # every trial that times out spends it): the largest released tilt and the steps with the capture point in.
         self.final_start = protocol.steps - self.final_steps
-        self.final_alive_steps = zeros()
         self.final_released_tilt_max = zeros()
         self.final_capture_inside_steps = zeros()
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
@@ -163,7 +157,6 @@ class TrialAccumulator:
         run = torch.where(released, self.balanced_run_released + 1, torch.zeros_like(run))
         self.balanced_run_released = torch.where(act, run, self.balanced_run_released)
         in_final = act & (self.step_index >= self.final_start)
-        self.final_alive_steps += in_final.float()
         self.final_released_tilt_max = torch.where(
             in_final, torch.maximum(self.final_released_tilt_max, pelvis_tilt), self.final_released_tilt_max)
         self.final_capture_inside_steps += (in_final & inside).float()
@@ -206,15 +199,17 @@ class TrialAccumulator:
         return ~self.terminated & self.timed_out & (self.balanced_run_released >= self.final_steps)
 
     def per_trial(self) -> dict[str, Tensor]:
-        """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]`, and the final second's
-        `FINAL_SECOND_KEYS` (NaN where undefined: a trial that did not live through the final second)."""
+        """(N,) per-trial figures keyed like `metrics.METRIC_KEYS[2:]`, and the two parts of the released test ours
+        lacks, over the protocol's final second: the largest `released_tilt` (rad, `released_tilt_final_max`) and
+        the share of steps with the capture point inside the support polygon (`capture_inside_final`). NaN where
+        undefined (for those two: a trial that did not live to the protocol's last step)."""
         n = self.alive_steps
         out = {k: v / n for k, v in self.sums.items() if k != "energy_J"}
         out["energy_J"] = self.sums["energy_J"].clone()
         t = (self.first_stand + 1).float() * self.dt
         nan = torch.full_like(t, math.nan)
         out["t_stand_s"] = torch.where(self.first_stand >= 0, t, nan)
-        whole = self.final_alive_steps >= self.final_steps
+        whole = self.alive_steps >= self.protocol.steps  # every trial starts at step 0
         out["released_tilt_final_max"] = torch.where(whole, self.final_released_tilt_max, nan)
         out["capture_inside_final"] = torch.where(whole, self.final_capture_inside_steps / self.final_steps, nan)
         return out
