@@ -14,7 +14,7 @@ import torch
 import sts_gym.envs  # noqa: F401
 from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate
+from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate, recorded_path
 from sts_gym.eval.result import SCHEMA
 from sts_gym.eval.trials import Protocol, released_test_failures, released_tilt
 from sts_gym.scripts.evaluate import main as evaluate_main
@@ -84,6 +84,15 @@ def test_same_checkpoint_seed_device_give_the_same_table(cli_runs):
     a, b = cli_runs
     assert a["table_markdown"] == b["table_markdown"]
     assert a["summary"] == b["summary"] and a["trials"] == b["trials"]
+
+
+def test_checkpoints_are_recorded_relative_to_the_repository_when_inside_it(cli_runs, tmp_path):
+    """A shipped evaluation file names resources/..., not the home folder of whoever ran it; others stay absolute."""
+    inside = Path(STS_GYM_ROOT) / "resources" / "policies" / "g1_sts" / "model.pt"
+    assert recorded_path(inside) == "resources/policies/g1_sts/model.pt"
+    assert recorded_path(Path(STS_GYM_ROOT) / "logs" / ".." / "logs" / "run" / "model_5.pt") == "logs/run/model_5.pt"
+    assert recorded_path(tmp_path / "model.pt") == str((tmp_path / "model.pt").resolve())
+    assert Path(cli_runs[0]["checkpoint"]).is_absolute() and Path(cli_runs[0]["checkpoint"]).is_file()
 
 
 TRACE_STEPS = 60  # long enough for an untrained policy to fall: the per-trial masks are exercised

@@ -303,5 +303,5 @@ def test_the_shipped_policy_stands_through_50_newton_pushes(tmp_path):
     """resources/policies/g1_stand (the default checkpoint without --load_run): 3 s, a 50 N push every second."""
     data = evaluate_main(["--task=g1_stand", "--device", "cpu", "--forces", "50", "--resets", "2", "--seconds", "3",
                           "--out", str(tmp_path), "--set", "push.interval_s=(1.0, 1.0)"])
-    assert data["checkpoint"].endswith("resources/policies/g1_stand/model.pt")
+    assert data["checkpoint"] == "resources/policies/g1_stand/model.pt"  # repo-relative: no home folder recorded
     assert data["trials"]["pushes"] == [2, 2] and data["trials"]["survived"] == [True, True]

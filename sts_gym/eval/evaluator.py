@@ -382,11 +382,21 @@ def env_step_mode(env: Any) -> str:
     return "captured" if graph.captures else "eager"
 
 
+def recorded_path(path: str | Path) -> str:
+    """A checkpoint as an evaluation file records it: relative to the repository root when inside it (a shipped
+    file then names no one's home folder), else absolute."""
+    resolved = Path(path).resolve()
+    try:
+        return resolved.relative_to(STS_GYM_ROOT).as_posix()
+    except ValueError:
+        return str(resolved)
+
+
 def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
     """The fields an evaluation file of any protocol opens with: the checkpoint, the machine, how the env stepped."""
     return {
         "task": request.task,
-        "checkpoint": str(request.checkpoint),
+        "checkpoint": recorded_path(request.checkpoint),
         "checkpoint_iteration": iteration,
         "device": str(env.device),
         "device_name": device_name(env),
