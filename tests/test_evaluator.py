@@ -3,8 +3,10 @@ backend against MuJoCo Warp, figures, and bad input."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,7 @@ from sts_gym.sim.warp import BatchedSim
 from sts_gym.sts.cop import capture_point, point_in_support_polygon
 from sts_gym.sts.poses.generator import save_library
 from sts_gym.sts.poses.library import read_library_file
+from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.seeding import MAX_SEED
 from sts_gym.utils.task_registry import task_registry
@@ -93,6 +96,27 @@ def test_checkpoints_are_recorded_relative_to_the_repository_when_inside_it(cli_
     assert recorded_path(Path(STS_GYM_ROOT) / "logs" / ".." / "logs" / "run" / "model_5.pt") == "logs/run/model_5.pt"
     assert recorded_path(tmp_path / "model.pt") == str((tmp_path / "model.pt").resolve())
     assert Path(cli_runs[0]["checkpoint"]).is_absolute() and Path(cli_runs[0]["checkpoint"]).is_file()
+
+
+def test_the_checkpoint_is_recorded_by_its_content_too(cli_runs, tmp_path):
+    """checkpoint_sha256 is the hash of the file's bytes: it still names the policy once the file is moved."""
+    ckpt = Path(cli_runs[0]["checkpoint"])
+    assert cli_runs[0]["checkpoint_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert cli_runs[1]["checkpoint_sha256"] == cli_runs[0]["checkpoint_sha256"]
+    other = tmp_path / "model_2.pt"
+    other.write_bytes(ckpt.read_bytes() + b"\0")
+    assert file_sha256(other) == hashlib.sha256(other.read_bytes()).hexdigest() != cli_runs[0]["checkpoint_sha256"]
+
+
+def test_the_release_readme_names_every_shipped_checkpoint_by_its_content():
+    """Its SHA-256 table is what ties the older evaluation files (path only) to a file; a swapped model.pt fails."""
+    release = Path(STS_GYM_ROOT) / "resources" / "policies" / "g1_sts"
+    rows = re.findall(r"^\| `([^`]+\.pt)` \| (\d+) \| `([0-9a-f]{64})` \|$", (release / "README.md").read_text(), re.M)
+    shipped = {p.relative_to(release).as_posix() for p in release.rglob("model*.pt")}
+    assert shipped and {path for path, _, _ in rows} == shipped
+    for path, iteration, sha in rows:
+        assert file_sha256(release / path) == sha, path
+        assert torch.load(release / path, map_location="cpu", weights_only=False)["iter"] == int(iteration), path
 
 
 TRACE_STEPS = 60  # long enough for an untrained policy to fall: the per-trial masks are exercised

@@ -13,12 +13,14 @@ import pytest
 import torch
 
 import sts_gym.envs  # noqa: F401
+from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid, UnsupportedEvaluationOption
 from sts_gym.envs.g1.g1_stand import PushCurriculum
 from sts_gym.eval.push_sweep import SCHEMA as PUSH_SCHEMA
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.run_folders import get_load_path
 from sts_gym.utils.task_registry import task_registry
@@ -304,4 +306,5 @@ def test_the_shipped_policy_stands_through_50_newton_pushes(tmp_path):
     data = evaluate_main(["--task=g1_stand", "--device", "cpu", "--forces", "50", "--resets", "2", "--seconds", "3",
                           "--out", str(tmp_path), "--set", "push.interval_s=(1.0, 1.0)"])
     assert data["checkpoint"] == "resources/policies/g1_stand/model.pt"  # repo-relative: no home folder recorded
+    assert data["checkpoint_sha256"] == file_sha256(Path(STS_GYM_ROOT) / data["checkpoint"])
     assert data["trials"]["pushes"] == [2, 2] and data["trials"]["survived"] == [True, True]

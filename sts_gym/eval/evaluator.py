@@ -31,6 +31,7 @@ from sts_gym.eval.trials import Protocol, TrialAccumulator, released_test_failur
 from sts_gym.sim import BACKENDS as SIM_BACKENDS
 from sts_gym.sts.poses.generator import generate
 from sts_gym.sts.poses.library import PoseLibrary, read_library_file
+from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.devices import resolve_device
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
@@ -397,6 +398,7 @@ def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
     return {
         "task": request.task,
         "checkpoint": recorded_path(request.checkpoint),
+        "checkpoint_sha256": file_sha256(request.checkpoint),  # the path goes stale when a release is archived
         "checkpoint_iteration": iteration,
         "device": str(env.device),
         "device_name": device_name(env),
