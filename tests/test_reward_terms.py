@@ -151,7 +151,13 @@ def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients
     shipped = shipped_reward_cfg()
     terms = G1StsCfg().to_dict()["rewards"]["terms"]
     off_and_new = {k for k, t in terms.items() if t["weight"] == 0.0 and k not in shipped}  # not computed: same reward
-    assert {k: t for k, t in terms.items() if k not in off_and_new} == shipped
+    current = {k: t for k, t in terms.items() if k not in off_and_new}
+    assert current.keys() == shipped.keys()
+    for name, term in current.items():
+        if term["weight"] == 0.0 == shipped[name]["weight"]:  # off in both: its parameters change nothing
+            assert term["stage"] == shipped[name]["stage"], name
+        else:
+            assert term == shipped[name], name
 
 
 def test_joint_limits_is_how_far_each_joint_is_past_its_range_shrunk_by_the_margin():
@@ -163,6 +169,46 @@ def test_joint_limits_is_how_far_each_joint_is_past_its_range_shrunk_by_the_marg
     env.sim.qpos[:, env.qpos_idx] = q
     torch.testing.assert_close(env.reward_functions["joint_limits"](), torch.tensor([0.0, 0.045]))
     assert env.reward_weights["joint_limits"] == -1.0
+
+
+def test_joint_limits_counts_only_the_joints_its_patterns_name():
+    arms = ".*_(shoulder|elbow|wrist)_.*"
+    one = get_args(["--num_envs", "1", "--device", "cpu", "--set", "rewards.terms.joint_limits.weight=-1.0",
+                    "--set", f"rewards.terms.joint_limits.params.joints={arms}"])  # not a literal: taken as a string
+    both = get_args(["--num_envs", "1", "--device", "cpu", "--set", "rewards.terms.joint_limits.weight=-1.0",
+                     "--set", f"rewards.terms.joint_limits.params.joints=['{arms}', 'waist_pitch_joint']"])
+    for args, extra in ((one, []), (both, ["waist_pitch_joint"])):
+        env, _ = task_registry.make_env("g1_sts", args=args)
+        env.sim.qpos[:, env.qpos_idx] = (env.q_high + 0.01).unsqueeze(0)  # all past the range by 0.01 + margin
+        counted = [n for n in env.joint_names if re.fullmatch(arms, n)] + extra
+        assert len(counted) == 14 + len(extra) and "left_knee_joint" not in counted
+        torch.testing.assert_close(env.reward_functions["joint_limits"](), torch.tensor([0.03 * len(counted)]))
+
+
+def test_joint_pose_is_pose_over_its_joints_alone():
+    args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.joint_pose.weight=1.0"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    arms = torch.tensor([n.split("_")[1] in ("shoulder", "elbow", "wrist") for n in env.joint_names])
+    q = env.q_ref.clone()
+    q[0, ~arms] += 0.3  # legs and waist off their reference: not counted
+    q[1, arms] += 0.1
+    env.sim.qpos[:, env.qpos_idx] = q
+    expected = torch.exp(-0.05 * torch.tensor([0.0, 0.01 * int(arms.sum())]))
+    torch.testing.assert_close(env.reward_functions["joint_pose"](), expected)
+    assert int(arms.sum()) == 14 and env.reward_stage["joint_pose"] == "standing"
+
+
+@pytest.mark.parametrize("joints, message", [
+    ("['.*_sholder_.*']", r"joint_limits\.params\.joints: \['\.\*_sholder_\.\*'\] match none of the actuated "
+                          r"joints: left_hip_pitch_joint, "),
+    ("['(']", r"joint_limits\.params\.joints: \['\('\] must be regular expressions over joint names"),
+    ("[]", r"joint_limits\.params\.joints: \[\] match none"),
+])
+def test_joint_patterns_that_name_no_joint_fail_before_the_model_is_compiled(joints, message, monkeypatch):
+    monkeypatch.setattr(G1Sts, "load_model", lambda self: pytest.fail("the model was loaded before the check"))
+    args = get_args(["--num_envs", "1", "--device", "cpu", "--set", f"rewards.terms.joint_limits.params.joints={joints}"])
+    with pytest.raises(UserError, match=message):
+        task_registry.make_env("g1_sts", args=args)
 
 
 def test_pelvis_pitch_reads_the_pelvis_not_the_torso():

@@ -13,6 +13,8 @@ reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so tra
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +73,19 @@ class UnsupportedEvaluationOption(UserError, ValueError):
     """An evaluation option (a play.py flag) the task does not take."""
 
 
+def match_joints(patterns: str | Sequence[str], names: Sequence[str], where: str) -> list[bool]:
+    """Per joint of `names`, whether it matches one of `patterns` (regular expressions, in full); a UserError naming
+    `where` for a pattern that is not a regular expression or matches no joint (a typo would count nothing)."""
+    key = [patterns] if isinstance(patterns, str) else list(patterns)
+    try:
+        regexes = [re.compile(p) for p in key]
+    except (re.error, TypeError) as e:
+        raise UserError(f"{where}: {key!r} must be regular expressions over joint names ({e})") from None
+    unmatched = [p for p, r in zip(key, regexes) if not any(r.fullmatch(n) for n in names)]
+    if not key or unmatched:
+        raise UserError(f"{where}: {unmatched or key!r} match none of the actuated joints: {', '.join(names)}")
+    return [any(r.fullmatch(n) for r in regexes) for n in names]
+
 class Humanoid(BaseTask):
     # The stages a reward term may name (RewardTerm.stage). A task that declares more than "common" sets
     # `self.stage_gates`, (N, len(reward_stages)) 0/1 in this order, in its compute_derived.
@@ -84,6 +99,8 @@ class Humanoid(BaseTask):
         # parameter fails at once.
         check_robot_fields(cfg)
         self.reward_bindings = bind_reward_terms(self, cfg.rewards, self.reward_stages)
+        for name, patterns in self._reward_joint_patterns():
+            match_joints(patterns, cfg.asset.joint_names, f"cfg.rewards.terms.{name}.params.joints")
         self.termination_functions = bind_termination_terms(self, cfg.termination)
         self.policy_terms = bind_observation_terms(self, cfg.observations.policy, "cfg.observations.policy")
         self.critic_extra_terms = bind_observation_terms(self, cfg.observations.critic_extra,
@@ -91,6 +108,8 @@ class Humanoid(BaseTask):
         check_noise_scales(self, cfg.noise.scales)
         super().__init__(cfg, device, headless)
         self._init_indices()
+        for _, patterns in self._reward_joint_patterns():
+            self.joint_mask(patterns)  # made now: a host-to-device copy inside a CUDA graph capture would fail it
         self._init_buffers()
         self._prepare_reward_functions()
 
@@ -143,6 +162,7 @@ class Humanoid(BaseTask):
         if act_joints != names:
             raise ValueError("the model's actuators must drive cfg.asset.joint_names in the same order")
         self.joint_names = names
+        self._joint_masks: dict[tuple[str, ...], torch.Tensor] = {}
         self.qpos_idx = torch.as_tensor(joint_qpos_adr(mjm, names), device=dev)
         self.dof_idx = torch.as_tensor(joint_dof_adr(mjm, names), device=dev)
         jnt_ids = [mjm.joint(n).id for n in names]
@@ -548,10 +568,25 @@ class Humanoid(BaseTask):
     def _reward_termination(self) -> torch.Tensor:
         return self.terminated_buf.float()
 
-    def _reward_joint_limits(self, margin: float) -> torch.Tensor:
-        """Sum over joints of how far (rad) each is past its range shrunk by `margin` on both sides (legged_gym's
-        dof_pos_limits): a joint that rests on its stop is past the range itself, by MuJoCo's soft limit."""
+    def _reward_joint_limits(self, margin: float, joints: str | Sequence[str] = ".*") -> torch.Tensor:
+        """Sum over the `joints` (regular expressions a name must match in full) of how far (rad) each is past its
+        range shrunk by `margin` on both sides (legged_gym's dof_pos_limits): a joint that rests on its stop is
+        past the range itself, by MuJoCo's soft limit."""
         q = self.dof_pos  # a gather from qpos each time it is read
         below = (self.q_low + margin - q).clamp(min=0.0)
         above = (q - (self.q_high - margin)).clamp(min=0.0)
-        return (below + above).sum(dim=1)
+        return ((below + above) * self.joint_mask(joints)).sum(dim=1)
+
+    def _reward_joint_patterns(self) -> list[tuple[str, str | Sequence[str]]]:
+        """(term name, its `joints` parameter) of each reward term that selects joints by name."""
+        return [(name, term.spec.params["joints"]) for name, term in self.reward_bindings.items()
+                if "joints" in term.spec.params]
+
+    def joint_mask(self, patterns: str | Sequence[str]) -> torch.Tensor:
+        """(num_actions,) 1.0 where the joint's name matches one of `patterns` in full, else 0.0; cached."""
+        key = (patterns,) if isinstance(patterns, str) else tuple(patterns)
+        mask = self._joint_masks.get(key)
+        if mask is None:
+            hits = match_joints(key, self.joint_names, "joint patterns")
+            mask = self._joint_masks[key] = torch.tensor(hits, dtype=torch.float32, device=self.device)
+        return mask

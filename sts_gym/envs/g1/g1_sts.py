@@ -3,6 +3,7 @@ shaping, pelvis assist force, and the coupled assist / chair-height curriculum, 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -356,6 +357,11 @@ class G1Sts(Humanoid):
 
     def _reward_pose(self, k: float) -> torch.Tensor:
         return torch.exp(-k * ((self.dof_pos - self.q_ref) ** 2).sum(dim=1))
+
+    def _reward_joint_pose(self, k: float, joints: str | Sequence[str]) -> torch.Tensor:
+        """`pose` over the `joints` alone: the sum over all 29 is large enough that exp(-10 x) is flat, and an arm
+        drifting to its stop over 30 s of standing changes it little."""
+        return torch.exp(-k * (((self.dof_pos - self.q_ref) ** 2) * self.joint_mask(joints)).sum(dim=1))
 
     def _reward_pitch_damp(self, k: float) -> torch.Tensor:
         return torch.exp(-k * self.gyro[:, 1] ** 2)

@@ -138,8 +138,9 @@ class G1StsCfg(HumanoidCfg):
                                                  "power": 2.5e-4})
             anti_brace = RewardTerm(-1.0)
             # Not the paper's; off. S_q is lost to the waist pitch resting on its stop when standing. At -20 it cost
-            # 11 points of success in 85 iterations and moved the waist little (README, Rewards).
-            joint_limits = RewardTerm(0.0, params={"margin": 0.02})
+            # 11 points of success in 85 iterations and moved the waist little (README, Rewards). `joints`: a regular
+            # expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*" for the arms.
+            joint_limits = RewardTerm(0.0, params={"margin": 0.02, "joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
             head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
@@ -155,6 +156,11 @@ class G1StsCfg(HumanoidCfg):
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
             pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
+            # Not the paper's; off. `pose` over the arms. Standing, iteration 1900 takes its elbows and wrists to their
+            # stops within 12 s and its right shoulder roll past its range by 36 s (7.6% of S_q's steps): the arms'
+            # summed squared error is 25-40 rad^2, where `pose`'s k 10 (or 2) is flat; at k 0.05 it is 0.1-0.3.
+            joint_pose = RewardTerm(0.0, stage="standing",
+                                    params={"k": 0.05, "joints": [".*_shoulder_.*", ".*_elbow_.*", ".*_wrist_.*"]})
             pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
             com_velocity = RewardTerm(1.0, stage="standing", params={"k": 5.0})
 
