@@ -86,6 +86,7 @@ def match_joints(patterns: str | Sequence[str], names: Sequence[str], where: str
         raise UserError(f"{where}: {unmatched or key!r} match none of the actuated joints: {', '.join(names)}")
     return [any(r.fullmatch(n) for r in regexes) for n in names]
 
+
 class Humanoid(BaseTask):
     # The stages a reward term may name (RewardTerm.stage). A task that declares more than "common" sets
     # `self.stage_gates`, (N, len(reward_stages)) 0/1 in this order, in its compute_derived.
@@ -99,7 +100,7 @@ class Humanoid(BaseTask):
         # parameter fails at once.
         check_robot_fields(cfg)
         self.reward_bindings = bind_reward_terms(self, cfg.rewards, self.reward_stages)
-        for name, patterns in self._reward_joint_patterns():
+        for name, patterns in self._joint_selecting_terms():
             match_joints(patterns, cfg.asset.joint_names, f"cfg.rewards.terms.{name}.params.joints")
         self.termination_functions = bind_termination_terms(self, cfg.termination)
         self.policy_terms = bind_observation_terms(self, cfg.observations.policy, "cfg.observations.policy")
@@ -108,7 +109,7 @@ class Humanoid(BaseTask):
         check_noise_scales(self, cfg.noise.scales)
         super().__init__(cfg, device, headless)
         self._init_indices()
-        for _, patterns in self._reward_joint_patterns():
+        for _, patterns in self._joint_selecting_terms():
             self.joint_mask(patterns)  # made now: a host-to-device copy inside a CUDA graph capture would fail it
         self._init_buffers()
         self._prepare_reward_functions()
@@ -577,7 +578,7 @@ class Humanoid(BaseTask):
         above = (q - (self.q_high - margin)).clamp(min=0.0)
         return ((below + above) * self.joint_mask(joints)).sum(dim=1)
 
-    def _reward_joint_patterns(self) -> list[tuple[str, str | Sequence[str]]]:
+    def _joint_selecting_terms(self) -> list[tuple[str, str | Sequence[str]]]:
         """(term name, its `joints` parameter) of each reward term that selects joints by name."""
         return [(name, term.spec.params["joints"]) for name, term in self.reward_bindings.items()
                 if "joints" in term.spec.params]
