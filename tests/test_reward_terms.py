@@ -185,6 +185,23 @@ def test_joint_limits_counts_only_the_joints_its_patterns_name():
         torch.testing.assert_close(env.reward_functions["joint_limits"](), torch.tensor([0.03 * len(counted)]))
 
 
+def test_action_excess_is_the_squared_raw_action_past_the_clip_on_its_joints():
+    args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.action_excess.weight=-0.1",
+                     "--set", "rewards.terms.action_excess.params.joints=.*_elbow_joint"])
+    env, _ = task_registry.make_env("g1_sts", args=args)
+    left, right = (env.joint_names.index(f"{side}_elbow_joint") for side in ("left", "right"))
+    raw = torch.zeros(2, env.num_actions)
+    raw[0, left], raw[0, right] = 0.9, float("nan")  # inside the clip; non-finite counts as on it
+    raw[1, left], raw[1, right] = 1.5, -3.0  # past it by 0.5 and 2.0
+    raw[:, 0] = 2.0  # past it, but not an elbow
+    env.pre_physics_step(raw)
+    torch.testing.assert_close(env.reward_functions["action_excess"](), torch.tensor([0.0, 4.25]))
+    assert env.actions.abs().max() <= env.cfg.control.clip_actions  # the physics still gets the clipped action
+    raw[1, right] = float("inf")
+    env.pre_physics_step(raw)
+    torch.testing.assert_close(env.reward_functions["action_excess"](), torch.tensor([0.0, 0.25]))
+
+
 def test_joint_pose_is_pose_over_its_joints_alone():
     args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.joint_pose.weight=1.0"])
     env, _ = task_registry.make_env("g1_sts", args=args)

@@ -28,8 +28,14 @@ from sts_gym.utils.task_registry import task_registry
 N = 6
 
 
-def make_env(task: str, backend: str = "warp", capture: bool = True):
+def make_env(task: str, backend: str = "warp", capture: bool = True, off_terms_on: bool = False):
+    """`off_terms_on`: every reward term the config turns off (weight 0) gets weight 1, so that the checks cover
+    the terms a user may turn on."""
     cfg, _ = task_registry.get_cfgs(task)
+    if off_terms_on:
+        for term in vars(cfg.rewards.terms).values():
+            if getattr(term, "weight", None) == 0.0:
+                term.weight = 1.0
     cfg.env.log_interval = 4
     cfg.sim.backend, cfg.sim.capture_env_step = backend, capture
     cfg.env.episode_length_s = 0.1  # episodes end within a few steps: resets are part of every check
@@ -243,8 +249,8 @@ class HostDataWatch:
             setattr(owner, name, original)
 
 
-@pytest.mark.parametrize("task", task_registry.task_names)
-def test_no_host_data_enters_the_step(task):
+@pytest.mark.parametrize("task, off_terms_on", [(t, False) for t in task_registry.task_names] + [("g1_sts", True)])
+def test_no_host_data_enters_the_step(task, off_terms_on):
     """The device part of the step, resets and the evaluator's recorder included, on every registered task: a
     capture on CUDA refuses a host-to-device copy (the first GPU run of the captured step failed on
     `xquat[:, self.foot_bodies]` with a list of body ids) and any read back; and it reads none of the host part's
@@ -252,7 +258,7 @@ def test_no_host_data_enters_the_step(task):
     from sts_gym.eval.push_sweep import PUSH_OPTION, PushTrials
     from sts_gym.eval.trials import Protocol, TrialAccumulator
 
-    env = make_env(task)
+    env = make_env(task, off_terms_on=off_terms_on)
     env.set_evaluation_mode()
     env.reset()
     if PUSH_OPTION in env.evaluation_options:

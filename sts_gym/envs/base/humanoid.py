@@ -195,6 +195,8 @@ class Humanoid(BaseTask):
     def _init_buffers(self) -> None:
         n, na, dev = self.num_envs, self.num_actions, self.device
         self.actions = torch.zeros(n, na, device=dev)
+        # How far each raw action lies past the clip; filled only while a term reads it (`action_excess`).
+        self.action_excess = torch.zeros(n, na, device=dev)
         self.last_actions = torch.zeros(n, na, device=dev)
         self.last_last_actions = torch.zeros(n, na, device=dev)
         self.targets = torch.zeros(n, na, device=dev)
@@ -275,6 +277,9 @@ class Humanoid(BaseTask):
         # clamp keeps NaN: zero it here so the physics stays finite; check_termination resets the world.
         self._nonfinite_action = ~torch.isfinite(actions).all(dim=1)
         self.actions.copy_(actions.nan_to_num(nan=0.0).clamp(-clip, clip))
+        if self._track_action_excess:
+            finite = actions.nan_to_num(nan=0.0, posinf=clip, neginf=-clip)
+            self.action_excess.copy_((finite.abs() - clip).clamp(min=0.0))
         q, qd = self.dof_pos, self.dof_vel
         step = self.actions * self.action_scale * self.beta_max.unsqueeze(1)
         self.targets = torch.clamp(q + step, self.target_low, self.target_high)
@@ -477,6 +482,7 @@ class Humanoid(BaseTask):
         self.reward_names = list(weights)
         self.reward_functions = {k: b.function for k, b in active.items()}
         self.reward_stage = {k: b.spec.stage for k, b in active.items()}
+        self._track_action_excess = "action_excess" in weights
         self._weight_vec = torch.tensor([weights[k] for k in self.reward_names], device=dev)
         self._stage_idx = torch.tensor([self.reward_stages.index(self.reward_stage[k]) for k in self.reward_names],
                                        dtype=torch.long, device=dev)
@@ -577,6 +583,13 @@ class Humanoid(BaseTask):
         below = (self.q_low + margin - q).clamp(min=0.0)
         above = (q - (self.q_high - margin)).clamp(min=0.0)
         return ((below + above) * self.joint_mask(joints)).sum(dim=1)
+
+    def _reward_action_excess(self, joints: str | Sequence[str] = ".*") -> torch.Tensor:
+        """Sum over the `joints` of the squared amount by which the policy's raw action lies past
+        `control.clip_actions`. A Gaussian policy whose mean sits past the clip has its exploration noise clipped
+        away, so it can hold a joint at the edge of its reach at no cost in noise (or in action rate); this prices
+        that. A non-finite action counts as on the clip (the world is reset anyway)."""
+        return (self.action_excess.square() * self.joint_mask(joints)).sum(dim=1)
 
     def _joint_selecting_terms(self) -> list[tuple[str, str | Sequence[str]]]:
         """(term name, its `joints` parameter) of each reward term that selects joints by name."""
