@@ -276,9 +276,9 @@ class Humanoid(BaseTask):
         self.last_actions.copy_(self.actions)
         # clamp keeps NaN: zero it here so the physics stays finite; check_termination resets the world.
         self._nonfinite_action = ~torch.isfinite(actions).all(dim=1)
-        self.actions.copy_(actions.nan_to_num(nan=0.0).clamp(-clip, clip))
+        finite = actions.nan_to_num(nan=0.0, posinf=clip, neginf=-clip)
+        self.actions.copy_(finite.clamp(-clip, clip))
         if self._track_action_excess:
-            finite = actions.nan_to_num(nan=0.0, posinf=clip, neginf=-clip)
             self.action_excess.copy_((finite.abs() - clip).clamp(min=0.0))
         q, qd = self.dof_pos, self.dof_vel
         step = self.actions * self.action_scale * self.beta_max.unsqueeze(1)
