@@ -348,6 +348,21 @@ def test_survival_is_paid_only_off_the_seat(env):
     assert (env.reward_gates()[:, k] == 1).all()
 
 
+def test_rise_time_prices_each_step_until_the_standing_stage():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.rewards.terms.rise_time.weight = -2.0
+    env = make_env(cfg, n=2)
+    env.reset()
+    env.sim.forward()
+    env.compute_derived()
+    k = env.reward_names.index("rise_time")
+    assert (env.reward_gates()[:, k] == 1).all()  # seated
+    torch.testing.assert_close(env.reward_functions["rise_time"](), torch.ones(2))
+    set_state(env, standing_qpos(env))
+    assert (env.reward_gates()[:, k] == 0).all()
+    assert env.reward_weights["rise_time"] == -2.0
+
+
 def test_unitree_gains_are_a_named_variant():
     cfg, _ = task_registry.get_cfgs("g1_sts_unitree")
     assert cfg.control.kp[:6] == [100, 100, 100, 150, 40, 40] and cfg.control.joint_armature is None

@@ -328,6 +328,9 @@ class G1Sts(Humanoid):
     def _reward_progress(self, gain: float, clip: tuple[float, float]) -> torch.Tensor:
         return torch.clamp(gain * self.head_delta, *clip)
 
+    def _reward_rise_time(self) -> torch.Tensor:
+        return torch.ones(self.num_envs, device=self.device)
+
     def _reward_head_height_rise(self, k: float) -> torch.Tensor:
         return torch.exp(-k * (self.head_height - self.cfg.rise.h_stand) ** 2)
 

@@ -147,6 +147,10 @@ class G1StsCfg(HumanoidCfg):
             action_excess = RewardTerm(0.0, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
+            # Not the paper's; off. A price on each step before standing (weight < 0): iteration 2166 takes 5.4 s to
+            # reach the head gate from the lowest chair and 4.2 s on average (the paper: 3.54 s), and the progress
+            # term's sum over a rise does not depend on its speed.
+            rise_time = RewardTerm(0.0, stage="rising")
             head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
             cop_centring = RewardTerm(2.0, stage="rising", params={"k": 15.0})
             pitch_rate = RewardTerm(0.5, stage="rise_low")
