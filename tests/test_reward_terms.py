@@ -137,7 +137,9 @@ def test_g1_sts_weight_zero_drops_a_term_and_params_reach_its_function():
     cfg.apply_ablation("cop_off")
     cfg.rewards.terms.pose.params["k"] = 0.0
     env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]), env_cfg=cfg)
-    assert "zmp" not in env.reward_names and "cop_centring" not in env.reward_names and len(env.reward_names) == 18
+    weighted = {name for name, term in cfg.to_dict()["rewards"]["terms"].items() if term["weight"] != 0.0}
+    assert "zmp" not in env.reward_names and "cop_centring" not in env.reward_names
+    assert set(env.reward_names) == weighted and "joint_limits" not in weighted and "rise_time" not in weighted
     torch.testing.assert_close(env.reward_functions["pose"](), torch.ones(2))  # exp(-0 * x)
     assert env.reward_stage["pitch_rate"] == "rise_low" and env.reward_weights["head_height_rise"] == 6.0
 

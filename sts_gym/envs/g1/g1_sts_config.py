@@ -141,10 +141,11 @@ class G1StsCfg(HumanoidCfg):
             # 11 points of success in 85 iterations and moved the waist little (README, Rewards). `joints`: a regular
             # expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*" for the arms.
             joint_limits = RewardTerm(0.0, params={"margin": 0.02, "joints": ".*"})
-            # Not the paper's; off. Standing, iteration 1900's raw mean action lies past the clip on 17 of 29 joints
-            # in most steps (13 arm joints, the waist pitch, both hip rolls, a hip yaw; medians up to 2.7): the clip
+            # Not the paper's. Standing, iteration 1900's raw mean action lies past the clip on 17 of 29 joints in
+            # most steps (13 arm joints, the waist pitch, both hip rolls, a hip yaw; medians up to 2.7): the clip
             # removes the exploration noise there, and `smoothness` sees no action rate. This prices the excess.
-            action_excess = RewardTerm(0.0, params={"joints": ".*"})
+            # Trained on with it at -0.1, 1900 became the release 2166 (S_q 0.785 -> 0.979; README, Rewards).
+            action_excess = RewardTerm(-0.1, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
             # Not the paper's; off. A price on each step before standing (weight < 0): iteration 2166 takes 5.4 s to
