@@ -150,7 +150,8 @@ class G1StsCfg(HumanoidCfg):
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
             # Not the paper's; off. A price on each step before standing (weight < 0): iteration 2166 takes 5.4 s to
             # reach the head gate from the lowest chair and 4.2 s on average (the paper: 3.54 s), and the progress
-            # term's sum over a rise does not depend on its speed.
+            # term's sum over a rise does not depend on its speed. At -2 from 2166 (CPU, 178 iterations) t_stand did
+            # not move and success fell by 3 points (release README).
             rise_time = RewardTerm(0.0, stage="rising")
             head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
             cop_centring = RewardTerm(2.0, stage="rising", params={"k": 15.0})
