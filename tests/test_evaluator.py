@@ -119,6 +119,26 @@ def test_the_release_readme_names_every_shipped_checkpoint_by_its_content():
         assert torch.load(release / path, map_location="cpu", weights_only=False)["iter"] == int(iteration), path
 
 
+def test_beta_max_runs_the_same_trials_at_another_bound_beside_the_protocols_files(cli_runs, logdir):
+    """--beta-max: the env runs at that bound, the file says it is off the protocol and does not replace
+    evaluation.json in the same folder."""
+    protocol_run = cli_runs[0]
+    out = Path(protocol_run["files"]["json"]).parent
+    before = Path(protocol_run["files"]["json"]).read_bytes()
+    beta = 0.35
+    data = evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(out),
+                          "--beta-max", str(beta)])
+    assert Path(data["files"]["json"]).name == "evaluation_beta_0.35.json"
+    assert Path(protocol_run["files"]["json"]).read_bytes() == before
+    assert protocol_run["protocol"]["beta_max_from"] == "checkpoint"
+    assert protocol_run["protocol"]["beta_max"] != pytest.approx(beta)
+    assert data["protocol"]["beta_max"] == pytest.approx(beta)
+    assert data["protocol"]["beta_max_from"] == "request (off the protocol)"
+    assert data["trials"]["pose_index"] == protocol_run["trials"]["pose_index"]
+    assert data["trials"]["dof_jitter"] != protocol_run["trials"]["dof_jitter"]  # the bound scales every step
+    assert "| Full at beta_max 0.35 |" in data["table_markdown"]
+
+
 TRACE_STEPS = 60  # long enough for an untrained policy to fall: the per-trial masks are exercised
 
 
@@ -318,6 +338,8 @@ def test_missing_checkpoint_names_the_folder_searched(tmp_path, capsys):
         (["--steps", "0"], "--steps must be >= 1"),
         (["--lanes", "3", "--seat-heights", "0.31", "0.42"], "conflicts with 2 --seat-heights"),
         (["--num_envs", "8"], "the batch is --lanes x --resets"),
+        (["--beta-max", "0"], "--beta-max must be a positive number"),
+        (["--beta-max", "nan"], "--beta-max must be a positive number"),
     ],
 )
 def test_bad_protocol_flags_are_rejected(flags, message, capsys):
@@ -393,6 +415,7 @@ def test_eval_request_checks_its_arguments(tmp_path):
         ({"seat_heights": []}, "seat_heights is empty"),
         ({"seed": -2}, r"seed must be -1 \(random\)"),
         ({"device": "tpu"}, "Unknown device"),
+        ({"beta_max": -0.6}, "beta_max must be a positive number"),
     ]:
         with pytest.raises((ValueError, FileNotFoundError), match=message):
             EvalRequest(**{**ok, **bad})

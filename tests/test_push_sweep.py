@@ -126,6 +126,7 @@ def test_the_request_checks_forces_and_seconds(tmp_path):
     (["--task=g1_stand", "--steps", "100"], "error: --steps does not apply to --task=g1_stand"),
     (["--task=g1_stand", "--seat-heights", "0.4"], "error: --seat-heights does not apply to --task=g1_stand"),
     (["--task=g1_stand", "--name", "x", "--no-video"], "error: --no-video, --name do not apply to --task=g1_stand"),
+    (["--task=g1_stand", "--beta-max", "0.7"], "error: --beta-max does not apply to --task=g1_stand"),
     (["--task=g1_sts", "--forces", "0", "50"], "error: --forces does not apply to --task=g1_sts, whose evaluation is "
                                                "the sit-to-stand protocol: it is the push sweep's"),
     (["--task=g1_sts", "--seconds", "5"], "error: --seconds does not apply to --task=g1_sts"),

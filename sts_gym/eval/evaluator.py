@@ -155,10 +155,15 @@ class EvalRequest(RolloutRequest):
     trace: str = "none"
     generator_workers: int = 2
     early_exit: bool = True
+    # Off the protocol: run at this action bound instead of the checkpoint's (None), to see how much the bound limits
+    # a policy (e.g. its rise time). The policy observes beta_max, so it sees the bound it runs at.
+    beta_max: float | None = None
 
     def __post_init__(self) -> None:
         if self.trace not in TRACE_MODES:
             raise ValueError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
+        if self.beta_max is not None and not (math.isfinite(self.beta_max) and self.beta_max > 0):
+            raise ValueError(f"beta_max must be a positive number (the delta law's action bound), got {self.beta_max}")
         if self.seat_heights is not None:
             if self.lanes is not None and self.lanes != len(self.seat_heights):
                 raise ValueError(
@@ -264,11 +269,13 @@ def load_checkpoint(env: Any, train_cfg: Any, checkpoint: Path) -> tuple[Callabl
     return runner.get_inference_policy(env.device), iteration, infos
 
 
-def load_policy(env: Any, train_cfg: Any, checkpoint: Path) -> LoadedPolicy:
-    """`load_checkpoint`; its curriculum state (when saved) sets the env's beta_max."""
+def load_policy(env: Any, train_cfg: Any, checkpoint: Path, beta_max: float | None = None) -> LoadedPolicy:
+    """`load_checkpoint`; its curriculum state (when saved) sets the env's beta_max, unless `beta_max` is given."""
     from sts_gym.utils.runner import ENV_STATE_KEY  # imports rsl-rl
 
     act, iteration, infos = load_checkpoint(env, train_cfg, checkpoint)
+    if beta_max is not None:
+        env.curriculum.eval_beta_override = float(beta_max)
     return LoadedPolicy(
         act=act,
         iteration=iteration,
@@ -427,6 +434,7 @@ def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, 
             "assist_force_N": float(env.assist_force.abs().max()),
             "observation_noise": bool(env.cfg.noise.add_noise),
             "beta_max": policy.beta_max,
+            "beta_max_from": "checkpoint" if request.beta_max is None else "request (off the protocol)",
             "f_max_in_checkpoint": policy.f_max_in_checkpoint,
             "curriculum_state_in_checkpoint": env_state,
             "seat_heights_generated": None if request.seat_heights is None else [float(h) for h in request.seat_heights],
@@ -462,6 +470,7 @@ def evaluate(
     early_exit: bool = True,
     overrides: list[str] | None = None,
     progress: bool | None = None,
+    beta_max: float | None = None,
 ) -> EvalResult:
     """Evaluate one checkpoint with the paper's protocol in a freshly built env (num_envs = lanes x resets).
 
@@ -476,6 +485,7 @@ def evaluate(
         early_exit: stop stepping once every trial has ended (False: always run `protocol.steps`, for timing).
         overrides: `--set KEY=VALUE` config overrides (e.g. the joint friction a checkpoint was trained with).
         progress: a bar of the rollout's steps (None: only when stdout is a terminal).
+        beta_max: run at this action bound instead of the checkpoint's (off the protocol; recorded in the file).
     """
     import sts_gym.envs  # noqa: F401  (registers the tasks)
 
@@ -485,12 +495,13 @@ def evaluate(
         checkpoint=Path(checkpoint), task=task, lanes=lanes, resets=resets, seat_heights=seat_heights,
         protocol=protocol or Protocol(), backend=backend, device=device, seed=seed, trace=trace,
         generator_workers=generator_workers, early_exit=early_exit, overrides=overrides or [], progress=progress,
+        beta_max=beta_max,
     )
     env_cfg, train_cfg = evaluation_cfgs(request)
     starts = seated_starts(request, env_cfg)
     env = build_eval_env(request, env_cfg, starts.num_lanes)
     try:
-        policy = load_policy(env, train_cfg, request.checkpoint)
+        policy = load_policy(env, train_cfg, request.checkpoint, request.beta_max)
         layout = place_trials(env, request, starts)
         acc, rollout_s = run_timed_trials(env, policy, request, layout)
         return make_report(request, env, policy, layout, acc, WallTimes(started, rollout_s, starts.generation_s))

@@ -5,13 +5,15 @@ chair lanes (g1_sts and its variants), the push sweep for a task with fixed-forc
     python sts_gym/scripts/evaluate.py --load_run <run> --checkpoint 3000 --figures
     python sts_gym/scripts/evaluate.py --load_run -1 --seat-heights 0.31 0.42      # unseen chairs (IK generator)
     python sts_gym/scripts/evaluate.py --load_run -1 --backend mujoco              # MuJoCo's C simulator
+    python sts_gym/scripts/evaluate.py --task=g1_sts --beta-max 0.7 --resets 10    # off the protocol: another bound
     python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1               # the push sweep
     python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1 --forces 0 50 100 150 --resets 20
 
 Sit-to-stand: 8 lanes x 50 resets (2 per lane on CPU) as one batch, 2000 steps, the policy's mean action, no
 assist force, no observation noise, beta_max from the checkpoint. Writes <out>/evaluation.json (per-lane and
 overall figures, every trial, timings) and <out>/evaluation.md; --figures adds pitch_joints.png, cop_locus.png,
-stop_motion.png and rollout.mp4 of a representative trial.
+stop_motion.png and rollout.mp4 of a representative trial. --beta-max runs the same trials at another action bound
+(off the protocol: the files say so and get a _beta_<value> suffix, so the protocol's are never overwritten).
 
 Push sweep (sts_gym.eval.push_sweep): the forces of --forces (default 0, 25, ..., 300 N) x --resets trials (50 per
 force on CUDA, 4 on CPU) as one batch, each env pushed with its own fixed force at the task's push intervals, the
@@ -20,14 +22,15 @@ policy's mean action, no observation noise, --seconds (default: the task's 10 s 
 trial: force, survived, fall time, pushes, max tilt) and <out>/evaluation_push.md (the table).
 
 Either protocol's own flags given to the other's task (--lanes, --steps, --seat-heights, --figures, --no-video,
---name; --forces, --seconds) are one line `error: ...`; a task with neither chairs nor pushes too. --backend mujoco
-suffixes the files' names with _mujoco.
+--name, --beta-max; --forces, --seconds) are one line `error: ...`; a task with neither chairs nor pushes too.
+--backend mujoco suffixes the files' names with _mujoco.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 
@@ -55,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--figures", action="store_true", help="also write the paper's figures of one rollout")
     g.add_argument("--no-video", dest="no_video", action="store_true", help="with --figures: skip the MP4")
     g.add_argument("--name", type=str, default=None, help="row name in the table (default: Full)")
+    g.add_argument("--beta-max", dest="beta_max", type=float, default=None,
+                   help="off the protocol: run at this action bound instead of the checkpoint's (files get a "
+                        "_beta_<value> suffix)")
     g = p.add_argument_group("push sweep (a task with fixed-force pushes: g1_stand)")
     g.add_argument("--forces", type=float, nargs="*", default=None, metavar="N",
                    help="push forces to sweep, increasing, in N (default: 0 25 ... 300)")
@@ -66,6 +72,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = build_parser()
     args = p.parse_args(argv)
     check_protocol_args(p, args)
+    if args.beta_max is not None and not (math.isfinite(args.beta_max) and args.beta_max > 0):
+        p.error(f"--beta-max must be a positive number (the delta law's action bound, 0.6 for the shipped policy), "
+                f"got {args.beta_max}")
     if args.num_envs is not None:
         p.error("--num_envs is not used here: the batch is --lanes x --resets (one env per trial; --forces x --resets "
                 "for a push sweep)")
@@ -76,7 +85,7 @@ SIT_TO_STAND, PUSH_SWEEP = "sit-to-stand protocol", "push sweep"
 # The flags only one protocol takes (argparse dest -> spelling).
 PROTOCOL_FLAGS = {
     SIT_TO_STAND: {"lanes": "--lanes", "steps": "--steps", "seat_heights": "--seat-heights", "figures": "--figures",
-                   "no_video": "--no-video", "name": "--name"},
+                   "no_video": "--no-video", "name": "--name", "beta_max": "--beta-max"},
     PUSH_SWEEP: {"forces": "--forces", "seconds": "--seconds"},
 }
 
@@ -116,6 +125,8 @@ def output_stem(args: argparse.Namespace, stem: str = "evaluation") -> str:
         stem += f"_{args.backend}"
     if args.seat_heights:
         stem += "_seats_" + "_".join(f"{h:.3f}" for h in args.seat_heights)
+    if getattr(args, "beta_max", None) is not None:
+        stem += f"_beta_{args.beta_max:.2f}"
     return stem
 
 
@@ -136,7 +147,7 @@ def main(argv: list[str] | None = None) -> dict:
 
 def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     """The paper's protocol: evaluation.json/.md (+ figures)."""
-    name = args.name or "Full"
+    name = args.name or ("Full" if args.beta_max is None else f"Full at beta_max {args.beta_max:.2f}")
     resets = args.resets or default_resets(args.device)
     if args.figures:
         require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
@@ -155,6 +166,7 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         trace="lanes" if args.figures else "none",
         overrides=args.overrides,
         progress=False if args.no_progress else None,
+        beta_max=args.beta_max,
     )
     out = Path(args.out) if args.out else ckpt.parent / "evaluation"
     stem = output_stem(args)
