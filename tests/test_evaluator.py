@@ -67,7 +67,8 @@ def test_cli_writes_table3_json(cli_runs):
     assert data["summary"]["lanes"]["0"]["n_trials"] == 1
     trials = data["trials"]
     assert trials["lane"] == [0, 1]
-    for key in ("pose_index", "seat_height", "terminated", "success", "steps", *metrics.METRIC_KEYS[2:]):
+    for key in ("pose_index", "seat_height", "terminated", "success", "steps", *metrics.METRIC_KEYS[2:],
+                "t_rise_start_s", "rise_s"):
         assert len(trials[key]) == 2, key
     assert all(1 <= n <= STEPS for n in trials["steps"])
     assert data["trials"]["success"] == [False, False]  # 1 s of an untrained policy cannot stand
@@ -77,6 +78,7 @@ def test_cli_writes_table3_json(cli_runs):
     assert "| Full |" in md and "lane 1 (seat" in md
     assert ("Steps past the joint's range" in md) == bool(data["joints_past_range"])
     assert data["summary"]["overall"]["success_released_test_pct"] == 0.0
+    assert data["joints_at_clip_rising"] == {}  # no trial reached the gate: no rise to describe
     assert "Success by the paper's released evaluator's test" in md
     with open(data["files"]["json"]) as f:
         json.load(f)  # strict JSON (NaN written as null)
@@ -260,6 +262,44 @@ def _make_env(backend: str, seed: int = 11):
     env.set_evaluation_mode(lanes=lanes, poses=assign_poses(env.poses, lanes, seed=seed))
     env.reset()
     return env
+
+
+def test_t_stand_splits_into_the_wait_and_the_rise_with_the_joints_at_the_clip_while_rising():
+    """A scripted head height and action per step on a real env: the rise starts once the head is rise_start_m above
+    its seated start, the rising steps run from there up to the gate, and a joint counts when its action is at the
+    clip."""
+    from sts_gym.eval.trials import TrialAccumulator
+
+    env = _make_env("mujoco")
+    p = Protocol(steps=10, rise_start_m=0.01)
+    clip = float(env.cfg.control.clip_actions)
+    env.head_height = torch.tensor([1.0, 1.0])
+    env.reset_buf[:] = False  # as after a step in which no trial ended
+    acc = TrialAccumulator(env, p)
+    heads = [(1.0, 1.0), (1.005, 0.99), (1.02, 0.98), (1.1, 0.98), (1.3, 0.98), (1.3, 0.98)]
+    for t, h in enumerate(heads):
+        env.head_height = torch.tensor(h)
+        a = torch.full_like(env.actions, 0.5 * clip)
+        if t in (2, 3):
+            a[0, 0] = clip  # trial 0, joint 0: at the clip in both rising steps
+        if t == 3:
+            a[0, 1] = -clip  # joint 1: in one of the two
+        if t == 4:
+            a[0, 2] = clip  # the step the gate is reached no longer counts as rising
+        a[1] = clip  # trial 1 never rises: its steps at the clip count for nothing
+        env.actions.copy_(a)
+        acc.record(env)
+    out = acc.per_trial()
+    assert out["t_rise_start_s"][0].item() == pytest.approx(3 * 0.02)
+    assert out["t_stand_s"][0].item() == pytest.approx(5 * 0.02)
+    assert out["rise_s"][0].item() == pytest.approx(2 * 0.02)
+    assert math.isnan(out["t_rise_start_s"][1].item()) and math.isnan(out["rise_s"][1].item())
+    share = acc.joints_at_clip_rising(acc.first_stand >= 0)
+    expected = torch.zeros(env.num_actions)
+    expected[0], expected[1] = 1.0, 0.5
+    torch.testing.assert_close(share, expected)
+    torch.testing.assert_close(acc.joints_at_clip_rising(), expected)  # trial 1 has no rising step to add
+    assert acc.joints_at_clip_rising(torch.tensor([False, True])).isnan().all()
 
 
 def test_mujoco_c_and_warp_give_the_same_trajectory():

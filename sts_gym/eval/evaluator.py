@@ -361,6 +361,7 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         trace={k: v.cpu() for k, v in acc.stacked_trace().items()},
         trace_envs=[] if layout.trace_envs is None else layout.trace_envs.cpu().tolist(),
         joints_past_range=_joints_past_range(acc, env.joint_names),
+        joints_at_clip_rising=_joints_at_clip_rising(acc, env.joint_names),
         released_test=released_test_failures(success, released, per_trial["released_tilt_final_max"],
                                              per_trial["capture_inside_final"], request.protocol.trunk_tilt_max),
         meta=_meta(request, env, policy, num_lanes, acc, times),
@@ -377,6 +378,13 @@ def _joints_past_range(acc: TrialAccumulator, joint_names: list[str]) -> dict[st
     shares = acc.joints_past_range().cpu().tolist()
     ranked = sorted(zip(joint_names, shares), key=lambda js: -js[1])
     return {j: v for j, v in ranked if v > 0.0}
+
+
+def _joints_at_clip_rising(acc: TrialAccumulator, joint_names: list[str]) -> dict[str, float]:
+    shares = acc.joints_at_clip_rising(acc.first_stand >= 0).cpu().tolist()
+    if all(math.isnan(v) for v in shares):
+        return {}
+    return dict(sorted(zip(joint_names, shares), key=lambda js: -js[1]))
 
 
 def env_step_mode(env: Any) -> str:

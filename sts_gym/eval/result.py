@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from sts_gym.eval import metrics
+from sts_gym.eval.trials import Protocol
 
 SCHEMA = "sts_gym.evaluation/1"
 
@@ -35,6 +36,9 @@ class EvalResult:
     trace_envs: list[int] = field(default_factory=list)
     # {joint: share of all trial steps past its range}, largest first, joints that never left it left out
     joints_past_range: dict[str, float] = field(default_factory=dict)
+    # {joint: share of the rising steps of the trials that reached the gate with its action at the clip}, largest
+    # first (`TrialAccumulator.joints_at_clip_rising`); empty if none rose to the gate
+    joints_at_clip_rising: dict[str, float] = field(default_factory=dict)
     # why our successes fail the released evaluator's test (`trials.released_test_failures`); empty if not computed
     released_test: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
@@ -61,8 +65,28 @@ class EvalResult:
             shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
             notes.append(f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): "
                          f"{shares}")
+        rise = self._rise_note()
+        if rise:
+            notes.append(rise)
         table = metrics.markdown_table(self.table_rows(name))
         return "\n\n".join([table.rstrip(), *notes])
+
+    CLIP_NOTE_MIN = 0.25  # joints at the clip in at least this share of the rising steps are named in the note
+
+    def _rise_note(self) -> str:
+        o = self.overall
+        start, rise = o.get("t_rise_start_s"), o.get("rise_s")
+        if start is None or rise is None or not (math.isfinite(start) and math.isfinite(rise)):
+            return ""
+        lanes = " / ".join(f"{r['t_rise_start_s']:.2f} + {r['rise_s']:.2f}" for r in self.summary["lanes"].values())
+        cm = 100 * self.meta.get("protocol", {}).get("rise_start_m", Protocol.rise_start_m)
+        text = (f"t_stand in two parts (means, seconds): until the head is {cm:g} cm above its seated start "
+                f"{start:.2f}, then to the gate {rise:.2f} (per lane: {lanes})")
+        named = {j: v for j, v in self.joints_at_clip_rising.items() if v >= self.CLIP_NOTE_MIN}
+        if named:
+            text += ("; rising, the action is at the clip (the delta law's most) in this share of the steps: "
+                     + ", ".join(f"{j} {100 * v:.0f}%" for j, v in named.items()))
+        return text
 
     def _released_why(self) -> str:
         r = self.released_test
@@ -90,6 +114,7 @@ class EvalResult:
             "summary": self.summary,
             "table_markdown": self.markdown(name),
             "joints_past_range": self.joints_past_range,
+            "joints_at_clip_rising": self.joints_at_clip_rising,
             "released_test": self.released_test,
             "trials": trials,
         }

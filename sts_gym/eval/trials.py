@@ -13,6 +13,9 @@ the device as running sums, with the conventions of `sts_gym.eval.metrics` (whic
   once per control step (dt = 0.02 s; see `sts_gym.eval.evaluator.NOTES`);
 * t_stand: first time (s, step t at (t + 1) dt) the head reaches the gate; capture-point fraction: steps with
   com_xy + v_xy / sqrt(g / z_com) inside the foot support polygon;
+* t_stand's two parts: t_rise_start (first time the head is `rise_start_m` above its seated start) and rise_s (from
+  there to the gate, t_stand - t_rise_start); over the rising steps (the rise started, the gate not yet reached),
+  each joint's steps with its action at `control.clip_actions`, where the delta law gives all it can;
 * balanced success: not terminated and, at every step of the final 1 s, head > gate, ||v_com_xy|| < 0.15 m/s,
   trunk tilt < 0.4 rad; beside it, the same by the paper's released evaluator's test (`released_tilt`).
 
@@ -78,6 +81,7 @@ class Protocol:
     com_speed_max: float = 0.15  # m/s, horizontal COM speed
     trunk_tilt_max: float = 0.4  # rad
     energy_window_s: float = 4.0
+    rise_start_m: float = 0.01  # the head this far above its seated start: the rise has begun
 
     def __post_init__(self) -> None:
         if int(self.steps) < 1:
@@ -106,6 +110,12 @@ class TrialAccumulator:
         # (N, J) steps each joint spent past its range: which joints S_q loses its steps to.
         self.past_range_steps = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.first_stand = torch.full((n,), -1, dtype=torch.long, device=dev)
+        self.head_start = env.head_height.clone()
+        self.rise_start = torch.full((n,), -1, dtype=torch.long, device=dev)
+        self.rising_steps = zeros()
+        # (N, J) rising steps with each joint's action at the clip
+        self.clip_steps_rising = torch.zeros(n, env.dof_pos.shape[1], device=dev)
+        self.clip = float(env.cfg.control.clip_actions)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
         self.balanced_run_released = zeros(torch.long)  # the same by the test of the paper's released evaluator
         # Why a trial fails the released test, over the protocol's final second (steps final_start..steps-1, where
@@ -145,8 +155,13 @@ class TrialAccumulator:
         inside = point_in_support_polygon(cp, env.touch_pos[:, :8, :2], env.foot_corner_contact)
         s["capture_inside"] += m * inside.float()
         head = env.head_height
+        started = act & (head >= self.head_start + p.rise_start_m) & (self.rise_start < 0)
+        self.rise_start.copy_(torch.where(started, self.step_index, self.rise_start))
         reached = act & (head >= p.head_gate) & (self.first_stand < 0)
         self.first_stand.copy_(torch.where(reached, self.step_index, self.first_stand))
+        rising = (act & (self.rise_start >= 0) & (self.first_stand < 0)).float()
+        self.rising_steps += rising
+        self.clip_steps_rising += rising[:, None] * (env.actions.abs() >= self.clip).float()
         above_gate_and_still = (head > p.head_gate) & (
             torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
         balanced = above_gate_and_still & (env.trunk_tilt.abs() < p.trunk_tilt_max)
@@ -209,6 +224,9 @@ class TrialAccumulator:
         t = (self.first_stand + 1).float() * self.dt
         nan = torch.full_like(t, math.nan)
         out["t_stand_s"] = torch.where(self.first_stand >= 0, t, nan)
+        t_start = (self.rise_start + 1).float() * self.dt
+        out["t_rise_start_s"] = torch.where(self.rise_start >= 0, t_start, nan)
+        out["rise_s"] = torch.where((self.rise_start >= 0) & (self.first_stand >= 0), t - t_start, nan)
         whole = self.alive_steps >= self.protocol.steps  # every trial starts at step 0
         out["released_tilt_final_max"] = torch.where(whole, self.final_released_tilt_max, nan)
         out["capture_inside_final"] = torch.where(whole, self.final_capture_inside_steps / self.final_steps, nan)
@@ -217,6 +235,14 @@ class TrialAccumulator:
     def joints_past_range(self) -> Tensor:
         """(J,) each joint's share of all trials' steps (pooled) spent past its range."""
         return self.past_range_steps.sum(dim=0) / self.alive_steps.sum().clamp(min=1.0)
+
+    def joints_at_clip_rising(self, trials: Tensor | None = None) -> Tensor:
+        """(J,) each joint's share of the rising steps (pooled over `trials`, (N,) bool; default all) with its action
+        at the clip; NaN where those trials have no rising step."""
+        keep = torch.ones_like(self.terminated) if trials is None else trials.to(self.terminated.device).bool()
+        steps = self.rising_steps[keep].sum()
+        share = self.clip_steps_rising[keep].sum(dim=0) / steps.clamp(min=1.0)
+        return torch.where(steps > 0, share, torch.full_like(share, math.nan))
 
     def stacked_trace(self) -> dict[str, Tensor]:
         """(T, K, ...) time series of the traced envs over the T steps recorded (empty dict if none)."""
