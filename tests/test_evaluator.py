@@ -302,6 +302,27 @@ def test_t_stand_splits_into_the_wait_and_the_rise_with_the_joints_at_the_clip_w
     assert acc.joints_at_clip_rising(torch.tensor([False, True])).isnan().all()
 
 
+def test_the_markdown_names_the_two_parts_of_t_stand_and_the_joints_mostly_at_the_clip():
+    from sts_gym.eval.result import EvalResult
+
+    def row(start, rise):
+        return {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0, "t_rise_start_s": start, "rise_s": rise}
+
+    empty = torch.zeros(2)
+    result = EvalResult(
+        summary={"lanes": {"0": row(1.2, 4.4), "1": row(0.8, 1.8)}, "overall": row(1.0, 3.1)},
+        per_trial={}, lane=empty, pose_index=empty, seat_height=empty, terminated=empty, success=empty, steps=empty,
+        lane_heights=[0.3, 0.4], joints_at_clip_rising={"knee": 0.93, "hip": 0.25, "ankle": 0.24},
+        meta={"protocol": {"rise_start_m": 0.02}},
+    )
+    note = result.markdown().split("\n\n")[-1]
+    assert note.startswith("t_stand in two parts (means, seconds): until the head is 2 cm above its seated start 1.00, "
+                           "then to the gate 3.10 (per lane: 1.20 + 4.40 / 0.80 + 1.80)")
+    assert note.endswith("in this share of the steps: knee 93%, hip 25%")  # ankle, below a quarter, left out
+    result.summary["overall"]["rise_s"] = math.nan  # no trial rose to the gate: no note
+    assert "t_stand in two parts" not in result.markdown()
+
+
 def test_mujoco_c_and_warp_give_the_same_trajectory():
     """10 control steps from the same seated starts (lowest and highest chair), the same actions.
 
