@@ -144,7 +144,8 @@ class G1StsCfg(HumanoidCfg):
             # Not the paper's. Standing, iteration 1900's raw mean action lies past the clip on 17 of 29 joints in
             # most steps (13 arm joints, the waist pitch, both hip rolls, a hip yaw; medians up to 2.7): the clip
             # removes the exploration noise there, and `smoothness` sees no action rate. This prices the excess.
-            # Trained on with it at -0.1, 1900 became the release 2166 (S_q 0.785 -> 0.979; README, Rewards).
+            # Trained on with it at -0.1, 1900 became the release 2166 (S_q 0.785 -> 0.979; README, Rewards); the same
+            # chunk on another seed fell to 93.0 / 7.0 (success / falls, %), so one seed in two.
             action_excess = RewardTerm(-0.1, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
