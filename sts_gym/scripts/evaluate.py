@@ -125,7 +125,7 @@ def output_stem(args: argparse.Namespace, stem: str = "evaluation") -> str:
         stem += f"_{args.backend}"
     if args.seat_heights:
         stem += "_seats_" + "_".join(f"{h:.3f}" for h in args.seat_heights)
-    if getattr(args, "beta_max", None) is not None:
+    if args.beta_max is not None:
         stem += f"_beta_{args.beta_max:.2f}"
     return stem
 
