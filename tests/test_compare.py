@@ -1,0 +1,126 @@
+"""Paired comparison of two evaluations (sts_gym.eval.compare, compare_evals.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sts_gym.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
+from sts_gym.eval.result import SCHEMA
+from sts_gym.scripts.compare_evals import main as compare_main
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
+
+RELEASE = Path(STS_GYM_ROOT_DIR) / "resources" / "policies" / "g1_sts"
+
+
+def _evaluation(path: Path, success, terminated, t_stand, lane=None, pose=None, seed=1, steps=2000,
+                task="g1_sts") -> Path:
+    n = len(success)
+    lane = list(lane) if lane is not None else [i % 2 for i in range(n)]
+    pose = list(pose) if pose is not None else list(range(n))
+    data = {
+        "schema": SCHEMA, "task": task, "seed": seed, "protocol": {"steps": steps}, "lane_heights": [0.30, 0.40],
+        "trials": {"lane": lane, "pose_index": pose, "success": list(success), "terminated": list(terminated),
+                   "t_stand_s": list(t_stand)},
+    }
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize("only_a, only_b, p", [(0, 0, 1.0), (3, 14, 0.012725830078125), (0, 5, 0.0625),
+                                               (5, 5, 1.0), (10, 22, 0.05010)])
+def test_mcnemar_exact_p_is_the_two_sided_binomial_tail(only_a, only_b, p):
+    assert mcnemar_exact_p(only_a, only_b) == pytest.approx(p, abs=5e-5)
+    assert mcnemar_exact_p(only_b, only_a) == mcnemar_exact_p(only_a, only_b)
+
+
+def test_mcnemar_rejects_negative_counts():
+    with pytest.raises(ValueError, match=">= 0"):
+        mcnemar_exact_p(-1, 3)
+
+
+def test_compare_counts_each_kind_of_pair_and_the_paired_t_stand(tmp_path):
+    # trial:        0      1      2      3      4      5
+    # A:         stood  stood  fell   stood  neither stood
+    # B:         stood  fell   stood  stood  neither stood
+    a = _evaluation(tmp_path / "a.json", [1, 1, 0, 1, 0, 1], [0, 0, 1, 0, 0, 0], [3.0, 4.0, None, 5.0, None, 4.0])
+    b = _evaluation(tmp_path / "b.json", [1, 0, 1, 1, 0, 1], [0, 1, 0, 0, 0, 0], [2.5, None, 3.0, 4.0, None, 4.5])
+    c = compare(load_evaluation(a), load_evaluation(b))
+    assert (c.num_trials, c.both_stand, c.only_a, c.only_b, c.neither_stands) == (6, 3, 1, 1, 1)
+    assert c.mcnemar_p == 1.0
+    assert c.same_outcome == 4
+    assert c.outcome_table == [[3, 1, 0], [1, 0, 0], [0, 0, 1]]
+    assert c.success_pct == pytest.approx((100 * 4 / 6, 100 * 4 / 6))
+    assert c.fall_pct == pytest.approx((100 / 6, 100 / 6))
+    # both stand in trials 0, 3 and 5: changes -0.5, -1.0, +0.5
+    assert c.t_stand_both == 3
+    assert c.t_stand_paired_median_change_s == pytest.approx(-0.5)
+    assert c.t_stand_median_s == pytest.approx((4.0, 4.0))
+    lanes = {lane["lane"]: lane for lane in c.lanes}
+    assert (lanes[0]["only_a"], lanes[0]["only_b"], lanes[1]["only_a"], lanes[1]["only_b"]) == (0, 1, 1, 0)
+    assert lanes[1]["seat_height"] == pytest.approx(0.40)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"pose": [0, 1, 2, 9]}, "1 of 4 trials start from another lane or pose"),
+    ({"lane": [1, 0, 0, 1]}, "2 of 4 trials start from another lane or pose"),
+    ({"steps": 500}, "same --steps"),
+    ({"task": "g1_stand"}, "task"),
+])
+def test_trials_that_are_not_the_same_are_refused_with_what_to_do(tmp_path, change, message):
+    a = _evaluation(tmp_path / "a.json", [1, 1, 0, 0], [0, 0, 1, 1], [3.0, 3.0, None, None])
+    b = _evaluation(tmp_path / "b.json", [1, 1, 0, 0], [0, 0, 1, 1], [3.0, 3.0, None, None], **change)
+    with pytest.raises(NotComparable, match=message):
+        compare(load_evaluation(a), load_evaluation(b))
+
+
+def test_a_different_number_of_trials_is_refused(tmp_path):
+    a = _evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None])
+    b = _evaluation(tmp_path / "b.json", [1, 0, 1], [0, 1, 0], [3.0, None, 2.0])
+    with pytest.raises(NotComparable, match="--lanes and --resets"):
+        compare(load_evaluation(a), load_evaluation(b))
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    ("{not json", "not a JSON file"),
+    (json.dumps({"schema": "sts_gym.push_sweep/1"}), "not a sit-to-stand evaluation"),
+    (json.dumps({"schema": SCHEMA, "trials": {"lane": [0]}}), "lack pose_index, success, terminated, t_stand_s"),
+])
+def test_a_file_that_is_not_an_evaluation_is_one_error_line(tmp_path, capsys, content, message):
+    bad = tmp_path / "bad.json"
+    if content is not None:
+        bad.write_text(content)
+    good = _evaluation(tmp_path / "good.json", [1], [0], [3.0])
+    with pytest.raises(SystemExit) as e:
+        compare_main([str(good), str(bad)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("compare_evals.py: error:") and message in err[-1]
+
+
+def test_the_cli_prints_and_writes_the_comparison(tmp_path, capsys):
+    a = _evaluation(tmp_path / "a.json", [1, 0, 0, 0, 0], [0, 1, 1, 1, 1], [3.0, None, None, None, None])
+    b = _evaluation(tmp_path / "b.json", [1, 1, 1, 1, 1], [0, 0, 0, 0, 0], [3.5, 3.0, 3.0, 3.0, 3.0])
+    compare_main([str(a), str(b), "--out", str(tmp_path / "out" / "cmp")])
+    printed = capsys.readouterr().out
+    assert "1 stand in both, 0 only with A, 4 only with B" in printed and "McNemar p 0.125" in printed
+    saved = json.loads((tmp_path / "out" / "cmp.json").read_text())
+    assert saved["only_b"] == 4 and saved["t_stand_paired_median_change_s"] == pytest.approx(0.5)
+    assert (tmp_path / "out" / "cmp.md").read_text() in printed
+
+
+@pytest.mark.skipif(not (RELEASE / "iteration_1900" / "evaluation_mujoco.json").is_file(), reason="release files")
+def test_the_published_comparisons_of_the_release_follow_from_its_files():
+    """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
+    its 400 trials the same way in MuJoCo Warp and in C."""
+    c1900 = load_evaluation(RELEASE / "iteration_1900" / "evaluation_mujoco.json")
+    c2166 = load_evaluation(RELEASE / "evaluation_mujoco.json")
+    vs = compare(c1900, c2166)
+    assert (vs.only_a, vs.only_b) == (3, 14) and round(vs.mcnemar_p, 3) == 0.013
+    sim2sim = compare(load_evaluation(RELEASE / "evaluation.json"), c2166)
+    assert sim2sim.same_outcome == 395
+    assert np.isclose(sim2sim.success_pct[0], 98.5)
