@@ -17,12 +17,13 @@ RELEASE = Path(STS_GYM_ROOT_DIR) / "resources" / "policies" / "g1_sts"
 
 
 def _evaluation(path: Path, success, terminated, t_stand, lane=None, pose=None, seed=1, steps=2000,
-                task="g1_sts") -> Path:
+                lane_heights=(0.30, 0.40)) -> Path:
     n = len(success)
     lane = list(lane) if lane is not None else [i % 2 for i in range(n)]
     pose = list(pose) if pose is not None else list(range(n))
     data = {
-        "schema": SCHEMA, "task": task, "seed": seed, "protocol": {"steps": steps}, "lane_heights": [0.30, 0.40],
+        "schema": SCHEMA, "task": "g1_sts", "seed": seed, "protocol": {"steps": steps},
+        "lane_heights": list(lane_heights),
         "trials": {"lane": lane, "pose_index": pose, "success": list(success), "terminated": list(terminated),
                    "t_stand_s": list(t_stand)},
     }
@@ -68,7 +69,7 @@ def test_compare_counts_each_kind_of_pair_and_the_paired_t_stand(tmp_path):
     ({"pose": [0, 1, 2, 9]}, "1 of 4 trials start from another lane or pose"),
     ({"lane": [1, 0, 0, 1]}, "2 of 4 trials start from another lane or pose"),
     ({"steps": 500}, "same --steps"),
-    ({"task": "g1_stand"}, "task"),
+    ({"lane_heights": (0.31, 0.42)}, "the chairs differ"),
 ])
 def test_trials_that_are_not_the_same_are_refused_with_what_to_do(tmp_path, change, message):
     a = _evaluation(tmp_path / "a.json", [1, 1, 0, 0], [0, 0, 1, 1], [3.0, 3.0, None, None])

@@ -123,8 +123,10 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     """Pair `a` and `b` (from `load_evaluation`) trial by trial; `NotComparable` unless they hold the same trials."""
     ta, tb = a["trials"], b["trials"]
     name_a, name_b = a.get("path", "A"), b.get("path", "B")
-    if a.get("task") != b.get("task"):
-        raise NotComparable(f"{name_a} is of task {a.get('task')!r}, {name_b} of {b.get('task')!r}")
+    heights_a, heights_b = a.get("lane_heights") or [], b.get("lane_heights") or []
+    if len(heights_a) != len(heights_b) or not np.allclose(heights_a, heights_b, atol=1e-4):
+        raise NotComparable(f"the chairs differ: seat heights {heights_a} in {name_a}, {heights_b} in {name_b}: "
+                            f"evaluate both with the same --lanes or --seat-heights")
     if ta["lane"].shape != tb["lane"].shape:
         raise NotComparable(f"{name_a} has {ta['lane'].size} trials, {name_b} {tb['lane'].size}: evaluate both with "
                             f"the same --lanes and --resets (and --seat-heights)")
@@ -141,13 +143,12 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     oa, ob = outcomes(ta), outcomes(tb)
     sa, sb = oa == 0, ob == 0
     table = [[int(((oa == i) & (ob == j)).sum()) for j in range(3)] for i in range(3)]
-    heights = a.get("lane_heights") or []
     lanes = []
     for lane in np.unique(ta["lane"]):
         m = ta["lane"] == lane
         only_a, only_b = int((sa & ~sb & m).sum()), int((sb & ~sa & m).sum())
         lanes.append({
-            "lane": int(lane), "seat_height": float(heights[lane]) if lane < len(heights) else float("nan"),
+            "lane": int(lane), "seat_height": float(heights_a[lane]) if lane < len(heights_a) else float("nan"),
             "trials": int(m.sum()), "success_pct": (100.0 * sa[m].mean(), 100.0 * sb[m].mean()),
             "only_a": only_a, "only_b": only_b, "mcnemar_p": mcnemar_exact_p(only_a, only_b),
         })
