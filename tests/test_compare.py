@@ -114,7 +114,6 @@ def test_the_cli_prints_and_writes_the_comparison(tmp_path, capsys):
     assert (tmp_path / "out" / "cmp.md").read_text() in printed
 
 
-@pytest.mark.skipif(not (RELEASE / "iteration_1900" / "evaluation_mujoco.json").is_file(), reason="release files")
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
     its 400 trials the same way in MuJoCo Warp and in C."""
@@ -125,3 +124,11 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     sim2sim = compare(load_evaluation(RELEASE / "evaluation.json"), c2166)
     assert sim2sim.same_outcome == 395
     assert np.isclose(sim2sim.success_pct[0], 98.5)
+
+
+def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
+    a = _evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None])
+    b = _evaluation(tmp_path / "b.json", [0, 1], [1, 0], [None, 3.0])
+    compare_main([str(a), str(b), "--out", str(tmp_path / "cmp")])
+    saved = json.loads((tmp_path / "cmp.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert saved["t_stand_both"] == 0 and saved["t_stand_paired_median_change_s"] is None

@@ -112,7 +112,7 @@ class Comparison:
             lines.append(f"| {lane['lane']} | {lane['seat_height']:.3f} | {lane['trials']} | "
                          f"{lane['success_pct'][0]:.1f} | {lane['success_pct'][1]:.1f} | {lane['only_a']} | "
                          f"{lane['only_b']} | {lane['mcnemar_p']:.3g} |")
-        return "\n".join(lines) + "\n"
+        return "\n".join(lines)
 
 
 def _median_or_nan(x: np.ndarray) -> float:

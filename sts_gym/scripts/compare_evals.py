@@ -14,10 +14,10 @@ for one policy in two simulators), per-lane success, and the paired change of t_
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from sts_gym.eval.compare import Comparison, NotComparable, compare, load_evaluation
+from sts_gym.eval.result import write_report
 
 
 def main(argv: list[str] | None = None) -> Comparison:
@@ -32,12 +32,10 @@ def main(argv: list[str] | None = None) -> Comparison:
     except NotComparable as e:
         p.error(str(e))
     text = result.markdown()
-    print(text, end="")
+    print(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.with_suffix(".json").write_text(json.dumps(result.to_json(), indent=1) + "\n")
-        args.out.with_suffix(".md").write_text(text)
-        print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.md')}")
+        js, md = write_report(result.to_json(), text, args.out.parent, args.out.with_suffix("").name)
+        print(f"wrote {js} and {md}")
     return result
 
 
