@@ -18,7 +18,7 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.eval import metrics
 from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate, recorded_path
 from sts_gym.eval.result import SCHEMA
-from sts_gym.eval.trials import Protocol, released_test_failures, released_tilt
+from sts_gym.eval.trials import Protocol, failure_causes, released_test_failures, released_tilt
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sim.mujoco_c import MujocoCSim
@@ -80,6 +80,10 @@ def test_cli_writes_table3_json(cli_runs):
     assert data["summary"]["overall"]["success_released_test_pct"] == 0.0
     assert data["joints_at_clip_rising"] == {}  # no trial reached the gate: no rise to describe
     assert "Success by the paper's released evaluator's test" in md
+    assert sum(data["failures"][c] for c in ("fell_before_gate", "fell_after_gate", "never_reached_gate",
+                                             "unbalanced_final_second")) == 2
+    assert len(trials["failure"]) == 2 and None not in trials["failure"]
+    assert "Why the 2 trials that are not successes fail:" in md
     with open(data["files"]["json"]) as f:
         json.load(f)  # strict JSON (NaN written as null)
     assert open(data["files"]["markdown"]).read().strip() == md
@@ -219,6 +223,69 @@ def test_released_test_failures_say_which_part_fails():
     assert out["our_successes"] == 4 and out["released_successes"] == 1
     assert out["ours_failing_tilt"] == 2 and out["ours_failing_capture_point"] == 2
     assert out["pelvis_tilt_final_max_of_ours_rad"] == pytest.approx({"min": 0.10, "median": 0.375, "max": 0.52})
+
+
+def test_failure_causes_say_why_each_trial_is_not_a_success():
+    success = torch.tensor([True, False, False, False, False, False])
+    terminated = torch.tensor([False, True, True, False, False, False])
+    reached = torch.tensor([True, False, True, False, True, True])
+    steps = {"head_low": torch.tensor([0, 3, 0, 50, 2, 0]), "com_fast": torch.tensor([0, 0, 9, 0, 1, 4]),
+             "tilted": torch.tensor([0, 0, 0, 50, 0, 4])}
+    codes, parts, counts = failure_causes(success, terminated, reached, steps)
+    assert codes == [None, "fell_before_gate", "fell_after_gate", "never_reached_gate", "unbalanced_final_second",
+                     "unbalanced_final_second"]
+    assert parts == [None, None, None, None, ["head_low", "com_fast"], ["com_fast", "tilted"]]
+    assert counts == {"fell_before_gate": 1, "fell_after_gate": 1, "never_reached_gate": 1,
+                      "unbalanced_final_second": 2, "unbalanced_parts": {"head_low": 1, "com_fast": 2, "tilted": 1}}
+
+
+def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_test():
+    """Scripted states on a real env, 6 steps with a final window of 2: trial 0 stands, then its COM moves too fast
+    in the last step; trial 1 stays below the gate, tilted, to the end."""
+    from sts_gym.eval.trials import TrialAccumulator
+
+    env = _make_env("mujoco")
+    p = Protocol(steps=6, final_window_s=0.04)
+    env.reset_buf[:] = False
+    env.terminated_buf[:] = False
+    acc = TrialAccumulator(env, p)
+    for t in range(p.steps):
+        env.head_height = torch.tensor([1.3 if t >= 2 else 1.0, 1.0])
+        env.com_vel = torch.zeros(2, 3)
+        env.com_vel[0, 0] = 0.5 if t == 5 else 0.0
+        env.trunk_tilt = torch.tensor([0.0, 0.6])
+        last = t == p.steps - 1
+        env.time_out_buf[:] = last
+        env.reset_buf[:] = last
+        acc.record(env)
+    codes, parts, counts = acc.failure_causes()
+    assert codes == ["unbalanced_final_second", "never_reached_gate"]
+    assert parts == [["com_fast"], None]
+    assert {k: v.tolist() for k, v in acc.final_failing_steps.items()} == {
+        "head_low": [0.0, 2.0], "com_fast": [1.0, 0.0], "tilted": [0.0, 2.0]}
+    assert counts["unbalanced_parts"] == {"head_low": 0, "com_fast": 1, "tilted": 0}
+
+
+def test_the_markdown_says_why_the_failed_trials_fail():
+    from sts_gym.eval.result import EvalResult
+
+    row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
+    empty = torch.zeros(2)
+    failures = {"fell_before_gate": 3, "fell_after_gate": 2, "never_reached_gate": 0, "unbalanced_final_second": 4,
+                "unbalanced_parts": {"head_low": 1, "com_fast": 3, "tilted": 2}}
+    result = EvalResult(summary={"lanes": {"0": row}, "overall": row}, per_trial={}, lane=empty, pose_index=empty,
+                        seat_height=empty, terminated=empty, success=empty, steps=empty, lane_heights=[0.3],
+                        failure=[None, "fell_before_gate"], unbalanced_parts=[None, None], failures=failures,
+                        meta={"protocol": {"com_speed_max": 0.15, "trunk_tilt_max": 0.4}})
+    assert ("Why the 9 trials that are not successes fail: 5 fell (3 before their head first reached the gate, 2 "
+            "after), 0 ran to the end without reaching it, 4 stood but were not balanced through the final second "
+            "(head at or below the gate in 1, COM speed at or above 0.15 m/s in 3, trunk tilt at or above 0.4 rad in 2 "
+            "at some step of it; a trial can count under several)") in result.markdown()
+    data = result.to_json()
+    assert data["failures"] == failures and data["trials"]["failure"] == [None, "fell_before_gate"]
+    result.failures = {**failures, "fell_before_gate": 0, "fell_after_gate": 0, "unbalanced_final_second": 0,
+                       "unbalanced_parts": {"head_low": 0, "com_fast": 0, "tilted": 0}}
+    assert "Every trial is a success." in result.markdown()
 
 
 def test_released_tilt_is_the_larger_of_pelvis_roll_and_pitch():

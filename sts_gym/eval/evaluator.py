@@ -348,6 +348,7 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
                                 percentages={"success_released_test_pct": released})
     for k, row in summary["lanes"].items():
         row["seat_height_nominal"] = float(poses.lane_heights[int(k)])
+    failure, unbalanced_parts, failures = acc.failure_causes()
     return EvalResult(
         summary=summary,
         per_trial=per_trial,
@@ -364,6 +365,9 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         joints_at_clip_rising=_joints_at_clip_rising(acc, env.joint_names),
         released_test=released_test_failures(success, released, per_trial["released_tilt_final_max"],
                                              per_trial["capture_inside_final"], request.protocol.trunk_tilt_max),
+        failure=failure,
+        unbalanced_parts=unbalanced_parts,
+        failures=failures,
         meta=_meta(request, env, policy, num_lanes, acc, times),
         env_info={
             "mj_model": env.mj_model, "seat_geom": env.seat_geom, "joint_names": list(env.joint_names),

@@ -14,7 +14,8 @@ import torch
 from torch import Tensor
 
 from sts_gym.eval import metrics
-from sts_gym.eval.trials import Protocol
+from sts_gym.eval.trials import (BALANCE_PARTS, FAILURE_CAUSES, FELL_AFTER_GATE, FELL_BEFORE_GATE, NEVER_REACHED_GATE,
+                                 UNBALANCED, Protocol)
 
 SCHEMA = "sts_gym.evaluation/1"
 
@@ -41,6 +42,11 @@ class EvalResult:
     joints_at_clip_rising: dict[str, float] = field(default_factory=dict)
     # why our successes fail the released evaluator's test (`trials.released_test_failures`); empty if not computed
     released_test: dict = field(default_factory=dict)
+    # why the trials that are not successes fail (`trials.failure_causes`): per trial a cause (None for a success)
+    # and, for an unbalanced one, the parts of the test it broke; and the counts. Empty if not computed.
+    failure: list = field(default_factory=list)
+    unbalanced_parts: list = field(default_factory=list)
+    failures: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     env_info: dict = field(default_factory=dict, repr=False)  # what the figures need from the env (not saved)
 
@@ -61,6 +67,9 @@ class EvalResult:
             lanes = " / ".join(f"{r['success_released_test_pct']:.0f}" for r in self.summary["lanes"].values())
             notes.append(f"Success by the paper's released evaluator's test (trunk tilt from the pelvis, capture point "
                          f"inside the support polygon): {released:.1f}% (per lane {lanes})" + self._released_why())
+        why = self._failures_note()
+        if why:
+            notes.append(why)
         if self.joints_past_range:
             shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
             notes.append(f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): "
@@ -88,6 +97,27 @@ class EvalResult:
                      + ", ".join(f"{j} {100 * v:.0f}%" for j, v in named.items()))
         return text
 
+    def _failures_note(self) -> str:
+        f = self.failures
+        if not f:
+            return ""
+        failed = sum(f[c] for c in FAILURE_CAUSES)
+        if not failed:
+            return "Every trial is a success."
+        fell = f[FELL_BEFORE_GATE] + f[FELL_AFTER_GATE]
+        parts = f["unbalanced_parts"]
+        p = self.meta.get("protocol", {})
+        limits = {"head_low": "head at or below the gate",
+                  "com_fast": f"COM speed at or above {p.get('com_speed_max', Protocol.com_speed_max):g} m/s",
+                  "tilted": f"trunk tilt at or above {p.get('trunk_tilt_max', Protocol.trunk_tilt_max):g} rad"}
+        text = (f"Why the {failed} trials that are not successes fail: {fell} fell ({f[FELL_BEFORE_GATE]} before their "
+                f"head first reached the gate, {f[FELL_AFTER_GATE]} after), {f[NEVER_REACHED_GATE]} ran to the end "
+                f"without reaching it, {f[UNBALANCED]} stood but were not balanced through the final second")
+        if f[UNBALANCED]:
+            text += (" (" + ", ".join(f"{limits[k]} in {parts[k]}" for k in BALANCE_PARTS)
+                     + " at some step of it; a trial can count under several)")
+        return text
+
     def _released_why(self) -> str:
         r = self.released_test
         if not r or not r["our_successes"]:
@@ -107,6 +137,9 @@ class EvalResult:
             "steps": self.steps.tolist(),
             **{k: v.tolist() for k, v in self.per_trial.items()},
         }
+        if self.failures:
+            trials["failure"] = list(self.failure)
+            trials["unbalanced_parts"] = list(self.unbalanced_parts)
         out = {
             "schema": SCHEMA,
             **self.meta,
@@ -116,6 +149,7 @@ class EvalResult:
             "joints_past_range": self.joints_past_range,
             "joints_at_clip_rising": self.joints_at_clip_rising,
             "released_test": self.released_test,
+            "failures": self.failures,
             "trials": trials,
         }
         return _json_safe(out)

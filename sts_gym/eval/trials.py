@@ -17,7 +17,10 @@ the device as running sums, with the conventions of `sts_gym.eval.metrics` (whic
   there to the gate, t_stand - t_rise_start); over the rising steps (the rise started, the gate not yet reached),
   each joint's steps with its action at `control.clip_actions`, where the delta law gives all it can;
 * balanced success: not terminated and, at every step of the final 1 s, head > gate, ||v_com_xy|| < 0.15 m/s,
-  trunk tilt < 0.4 rad; beside it, the same by the paper's released evaluator's test (`released_tilt`).
+  trunk tilt < 0.4 rad; beside it, the same by the paper's released evaluator's test (`released_tilt`);
+* why a trial is not a success (`failure_causes`): it fell before or after its head first reached the gate, never
+  reached it, or stood but broke one of the balanced test's three parts (counted per part, in steps of the final
+  second) before the time-out.
 
 The quantities of the step where a trial ends are read by a step observer (`env.step_observers`) that runs after
 termination and rewards but before the env resets that trial, so they are the trial's own, not the next
@@ -69,6 +72,39 @@ def released_test_failures(success: Tensor, released_success: Tensor, tilt_final
         "tilt_max_rad": float(tilt_max),
         "pelvis_tilt_final_max_of_ours_rad": spread,
     }
+
+
+FELL_BEFORE_GATE, FELL_AFTER_GATE = "fell_before_gate", "fell_after_gate"
+NEVER_REACHED_GATE, UNBALANCED = "never_reached_gate", "unbalanced_final_second"
+FAILURE_CAUSES = (FELL_BEFORE_GATE, FELL_AFTER_GATE, NEVER_REACHED_GATE, UNBALANCED)
+# The balanced test's parts, as named in `failure_causes`' counts: head at or below the gate, horizontal COM speed at
+# or above its limit, trunk tilt at or above its limit.
+BALANCE_PARTS = ("head_low", "com_fast", "tilted")
+
+
+def failure_causes(success: Tensor, terminated: Tensor, reached_gate: Tensor,
+                   final_failing_steps: dict[str, Tensor]) -> tuple[list[str | None], list[list[str] | None], dict]:
+    """Why each trial is not a success (host; for the report). Returns, per trial, one of `FAILURE_CAUSES` (None for
+    a success) and, for an unbalanced one, the `BALANCE_PARTS` it broke in at least one step of the final second
+    (`final_failing_steps`: (N,) such steps per part; None for the others); and the counts: each cause's, and of the
+    unbalanced trials those that broke each part (a trial can count under several).
+
+    A trial that is neither a success nor terminated ran to the time-out; if its head reached the gate, some step
+    of its final second broke a part of the test."""
+    success, fell, reached = (x.detach().bool().cpu() for x in (success, terminated, reached_gate))
+    cause = torch.full(success.shape, -1, dtype=torch.long)
+    cause[fell & ~reached] = 0
+    cause[fell & reached] = 1
+    cause[~success & ~fell & ~reached] = 2
+    unbalanced = ~success & ~fell & reached
+    cause[unbalanced] = 3
+    broke = {part: unbalanced & (final_failing_steps[part].detach().cpu() > 0) for part in BALANCE_PARTS}
+    codes = [None if c < 0 else FAILURE_CAUSES[c] for c in cause.tolist()]
+    parts = [[part for part in BALANCE_PARTS if broke[part][i]] if u else None
+             for i, u in enumerate(unbalanced.tolist())]
+    counts = {name: int((cause == i).sum()) for i, name in enumerate(FAILURE_CAUSES)}
+    counts["unbalanced_parts"] = {part: int(b.sum()) for part, b in broke.items()}
+    return codes, parts, counts
 
 
 @dataclass
@@ -123,6 +159,8 @@ class TrialAccumulator:
         self.final_start = protocol.steps - self.final_steps
         self.final_released_tilt_max = zeros()
         self.final_capture_inside_steps = zeros()
+        # Why a trial that stood fails ours: its final-second steps that broke each part of the balanced test.
+        self.final_failing_steps = {part: zeros() for part in BALANCE_PARTS}
         self.q_prev = env.dof_pos.clone()  # the seated start: q_{-1} of the DoF jitter
         self.trace_envs = None if trace_envs is None else torch.as_tensor(trace_envs, device=dev).long()
         # (protocol.steps, K, ...) per key, written at row step_index (no list grows inside the step).
@@ -162,9 +200,11 @@ class TrialAccumulator:
         rising = (act & (self.rise_start >= 0) & (self.first_stand < 0)).float()
         self.rising_steps += rising
         self.clip_steps_rising += rising[:, None] * (env.actions.abs() >= self.clip).float()
-        above_gate_and_still = (head > p.head_gate) & (
-            torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max)
-        balanced = above_gate_and_still & (env.trunk_tilt.abs() < p.trunk_tilt_max)
+        head_above = head > p.head_gate
+        still = torch.linalg.vector_norm(env.com_vel[:, :2], dim=1) < p.com_speed_max
+        upright = env.trunk_tilt.abs() < p.trunk_tilt_max
+        above_gate_and_still = head_above & still
+        balanced = above_gate_and_still & upright
         run = torch.where(balanced, self.balanced_run + 1, torch.zeros_like(self.balanced_run))
         self.balanced_run = torch.where(act, run, self.balanced_run)
         pelvis_tilt = released_tilt(env.sim.xquat[:, env.root_body])
@@ -175,6 +215,8 @@ class TrialAccumulator:
         self.final_released_tilt_max = torch.where(
             in_final, torch.maximum(self.final_released_tilt_max, pelvis_tilt), self.final_released_tilt_max)
         self.final_capture_inside_steps += (in_final & inside).float()
+        for part, held in zip(BALANCE_PARTS, (head_above, still, upright)):
+            self.final_failing_steps[part] += (in_final & ~held).float()
         self.q_prev = q.clone()
 
         if self.trace_envs is not None:
@@ -208,6 +250,10 @@ class TrialAccumulator:
     def success(self) -> Tensor:
         """(N,) balanced success: not terminated, timed out, balanced over the whole final window."""
         return ~self.terminated & self.timed_out & (self.balanced_run >= self.final_steps)
+
+    def failure_causes(self) -> tuple[list[str | None], list[list[str] | None], dict]:
+        """`failure_causes` of these trials (host)."""
+        return failure_causes(self.success(), self.terminated, self.first_stand >= 0, self.final_failing_steps)
 
     def success_released_test(self) -> Tensor:
         """(N,) `success` by the test of the paper's released evaluator (`released_tilt`, capture point inside)."""
