@@ -114,6 +114,14 @@ def test_the_cli_prints_and_writes_the_comparison(tmp_path, capsys):
     assert (tmp_path / "out" / "cmp.md").read_text() in printed
 
 
+@pytest.mark.parametrize("out, written", [("beta_0.7_vs_0.6", "beta_0.7_vs_0.6"), ("cmp.json", "cmp"),
+                                           ("cmp.md", "cmp")])
+def test_the_out_stem_keeps_its_dots_and_drops_a_json_or_md_ending(tmp_path, capsys, out, written):
+    a = _evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None])
+    compare_main([str(a), str(a), "--out", str(tmp_path / out)])
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["a.json", f"{written}.json", f"{written}.md"])
+
+
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
     its 400 trials the same way in MuJoCo Warp and in C."""

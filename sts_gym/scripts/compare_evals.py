@@ -20,12 +20,18 @@ from sts_gym.eval.compare import Comparison, NotComparable, compare, load_evalua
 from sts_gym.eval.result import write_report
 
 
+def report_stem(out: Path) -> str:
+    """The file name stem `--out` names: the whole name (a stem may hold dots: `beta_0.7_vs_0.6`), less a `.json`
+    or `.md` given by habit."""
+    return out.stem if out.suffix in (".json", ".md") else out.name
+
+
 def main(argv: list[str] | None = None) -> Comparison:
     p = argparse.ArgumentParser(prog="compare_evals.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("a", type=Path, help="evaluation*.json of A")
     p.add_argument("b", type=Path, help="evaluation*.json of B")
-    p.add_argument("--out", type=Path, default=None, help="also write <out>.json and <out>.md")
+    p.add_argument("--out", type=Path, default=None, help="also write <out>.json and <out>.md (a .json or .md ending is dropped)")
     args = p.parse_args(argv)
     try:
         result = compare(load_evaluation(args.a), load_evaluation(args.b))
@@ -34,7 +40,7 @@ def main(argv: list[str] | None = None) -> Comparison:
     text = result.markdown()
     print(text)
     if args.out is not None:
-        js, md = write_report(result.to_json(), text, args.out.parent, args.out.with_suffix("").name)
+        js, md = write_report(result.to_json(), text, args.out.parent, report_stem(args.out))
         print(f"wrote {js} and {md}")
     return result
 
