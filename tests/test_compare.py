@@ -122,6 +122,16 @@ def test_the_out_stem_keeps_its_dots_and_drops_a_json_or_md_ending(tmp_path, cap
     assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["a.json", f"{written}.json", f"{written}.md"])
 
 
+def test_columns_the_pairing_does_not_read_may_be_ragged(tmp_path):
+    a = _evaluation(tmp_path / "a.json", [1, 0, 0], [0, 1, 0], [3.0, None, 4.0])
+    data = json.loads(a.read_text())
+    data["trials"]["failure"] = [None, "fell_before_gate", "unbalanced_final_second"]
+    data["trials"]["unbalanced_parts"] = [None, None, ["head_low", "tilted"]]
+    a.write_text(json.dumps(data))
+    c = compare(load_evaluation(a), load_evaluation(a))
+    assert c.same_outcome == 3 and c.both_stand == 1
+
+
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
     its 400 trials the same way in MuJoCo Warp and in C."""
@@ -132,6 +142,11 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     sim2sim = compare(load_evaluation(RELEASE / "evaluation.json"), c2166)
     assert sim2sim.same_outcome == 395
     assert np.isclose(sim2sim.success_pct[0], 98.5)
+    # 2443 (beta floor 0.7): its C file carries the per-trial failure causes, ragged columns included.
+    chunks = RELEASE / "cpu_chunks_from_2166"
+    b07 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
+                  load_evaluation(chunks / "beta_min_0.7_2443_evaluation.json"))
+    assert b07.same_outcome == 397 and (b07.only_a, b07.only_b) == (2, 0)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):

@@ -38,6 +38,10 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+# The per-trial columns of evaluation.json that a comparison reads.
+PAIRED_COLUMNS = ("lane", "pose_index", "success", "terminated", "t_stand_s")
+
+
 def load_evaluation(path: str | Path) -> dict[str, Any]:
     """An evaluation file written by `evaluate.py`, with its trials as numpy arrays; a clear error otherwise."""
     path = Path(path)
@@ -52,12 +56,13 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
         raise NotComparable(f"{path}: not a sit-to-stand evaluation (schema {found!r}, expected {SCHEMA!r}); a push "
                             f"sweep's evaluation_push.json has no chairs to pair")
     trials = data.get("trials")
-    missing = [k for k in ("lane", "pose_index", "success", "terminated", "t_stand_s") if k not in (trials or {})]
+    missing = [k for k in PAIRED_COLUMNS if k not in (trials or {})]
     if missing:
         raise NotComparable(f"{path}: its trials lack {', '.join(missing)}")
-    # t_stand is null in the trials that never stood
-    data["trials"] = {k: np.array([np.nan if x is None else x for x in v], dtype=float) if k == "t_stand_s"
-                      else np.asarray(v) for k, v in trials.items()}
+    # Only the columns the pairing reads become arrays (others, such as `unbalanced_parts`, are ragged lists);
+    # t_stand is null in the trials that never stood.
+    data["trials"] = {k: np.array([np.nan if x is None else x for x in trials[k]], dtype=float) if k == "t_stand_s"
+                      else np.asarray(trials[k]) for k in PAIRED_COLUMNS}
     data["path"] = str(path)
     return data
 
