@@ -163,7 +163,8 @@ class G1StsCfg(HumanoidCfg):
             # Not the paper's. The paper's released evaluator reads the trunk tilt of its success test off the
             # pelvis. Iteration 1015 stood with its torso upright over a pelvis tilted back by 0.53 rad, which
             # rested the waist pitch on its stop (S_q) and failed that test in 398 of 400 trials. k 5, not torso_pitch's
-            # 20: at 0.53 rad exp(-20 x^2) is 0.004 and all but flat. The shipped policy was trained on with it.
+            # 20: at 0.53 rad exp(-20 x^2) is 0.004 and all but flat. The shipped policy was trained on with it. At 8
+            # from 2443 (beta floor 0.7, CPU) success fell from 97.8% to 83.2%: it stood, then fell after 30 s.
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
             pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
