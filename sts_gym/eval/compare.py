@@ -43,7 +43,8 @@ PAIRED_COLUMNS = ("lane", "pose_index", "success", "terminated", "t_stand_s")
 
 
 def load_evaluation(path: str | Path) -> dict[str, Any]:
-    """An evaluation file written by `evaluate.py`, with its trials as numpy arrays; a clear error otherwise."""
+    """An evaluation file written by `evaluate.py`, its `trials` cut to `PAIRED_COLUMNS` as numpy arrays; a clear
+    error otherwise."""
     path = Path(path)
     if not path.is_file():
         raise NotComparable(f"{path}: no such file (give the evaluation*.json that evaluate.py wrote)")
