@@ -132,6 +132,46 @@ def test_columns_the_pairing_does_not_read_may_be_ragged(tmp_path):
     assert c.same_outcome == 3 and c.both_stand == 1
 
 
+def _with_causes(path: Path, causes) -> Path:
+    data = json.loads(path.read_text())
+    data["trials"]["failure"] = list(causes)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_the_trials_that_stand_with_one_only_are_sorted_by_why_the_other_fails(tmp_path, capsys):
+    # trial:      0      1                 2                        3                 4
+    # A:       stood  stood            stood                    fell_before_gate  stood
+    # B:       stood  fell_after_gate  unbalanced_final_second  stood             fell_after_gate
+    a = _with_causes(_evaluation(tmp_path / "a.json", [1, 1, 1, 0, 1], [0, 0, 0, 1, 0], [3.0, 3.0, 3.0, None, 3.0]),
+                     [None, None, None, "fell_before_gate", None])
+    b = _with_causes(_evaluation(tmp_path / "b.json", [1, 0, 0, 1, 0], [0, 1, 0, 0, 1], [3.0, 3.5, 3.0, 3.0, 2.0]),
+                     [None, "fell_after_gate", "unbalanced_final_second", None, "fell_after_gate"])
+    c = compare_main([str(a), str(b), "--out", str(tmp_path / "cmp")])
+    assert c.discordant_causes["only_a"] == {"fell_before_gate": 0, "fell_after_gate": 2, "never_reached_gate": 0,
+                                             "unbalanced_final_second": 1}
+    assert c.discordant_causes["only_b"] == {"fell_before_gate": 1, "fell_after_gate": 0, "never_reached_gate": 0,
+                                             "unbalanced_final_second": 0}
+    printed = capsys.readouterr().out
+    assert ("Of the 3 trials that stand only with A, with B: 2 fell after it, 1 stood but not balanced through the "
+            "final second. Of the 1 trials that stand only with B, with A: 1 fell before the head") in printed
+    assert json.loads((tmp_path / "cmp.json").read_text())["discordant_causes"] == c.discordant_causes
+
+
+def test_without_causes_in_both_files_the_discordant_trials_are_not_sorted(tmp_path, capsys):
+    a = _with_causes(_evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None]), [None, "fell_before_gate"])
+    b = _evaluation(tmp_path / "b.json", [0, 1], [1, 0], [None, 3.0])
+    c = compare_main([str(a), str(b)])
+    assert c.discordant_causes is None and "stand only with A, with B" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("causes, message", [([None], "length 1"), ([None, "fell_sideways"], "fell_sideways")])
+def test_a_cause_column_that_does_not_fit_the_trials_is_refused(tmp_path, causes, message):
+    a = _with_causes(_evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None]), causes)
+    with pytest.raises(NotComparable, match=message):
+        load_evaluation(a)
+
+
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
     its 400 trials the same way in MuJoCo Warp and in C."""

@@ -5,7 +5,9 @@ lane and pose index of every trial), whatever the policy or the simulator. Paire
 often than A" is McNemar's: only the trials that stand with exactly one of the two count, and under no difference
 each of them is a fair coin. `compare()` gives those counts with the exact two-sided p, the trials whose outcome
 (stood, fell, neither) is the same in both (the sim-to-sim figure when A and B are one policy in two simulators),
-per-lane success, and the paired change of t_stand over the trials both stand in.
+per-lane success, and the paired change of t_stand over the trials both stand in. Where both files carry the
+per-trial failure causes (evaluations written since they were added), the trials that stand with only one of the two
+are also sorted by why they fail with the other.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from sts_gym.eval.result import SCHEMA
+from sts_gym.eval.trials import FAILURE_CAUSES, FELL_AFTER_GATE, FELL_BEFORE_GATE, NEVER_REACHED_GATE, UNBALANCED
 
 OUTCOMES = ("stood", "fell", "neither")
 
@@ -38,13 +41,15 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
-# The per-trial columns of evaluation.json that a comparison reads.
+# The per-trial columns of evaluation.json that a comparison reads; `failure` (a cause from FAILURE_CAUSES, or null
+# for a success) only where the file has it.
 PAIRED_COLUMNS = ("lane", "pose_index", "success", "terminated", "t_stand_s")
+CAUSE_COLUMN = "failure"
 
 
 def load_evaluation(path: str | Path) -> dict[str, Any]:
-    """An evaluation file written by `evaluate.py`, its `trials` cut to `PAIRED_COLUMNS` as numpy arrays; a clear
-    error otherwise."""
+    """An evaluation file written by `evaluate.py`, its `trials` cut to `PAIRED_COLUMNS` as numpy arrays (and
+    `failure`, where present, as an object array); a clear error otherwise."""
     path = Path(path)
     if not path.is_file():
         raise NotComparable(f"{path}: no such file (give the evaluation*.json that evaluate.py wrote)")
@@ -64,6 +69,13 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
     # t_stand is null in the trials that never stood.
     data["trials"] = {k: np.array([np.nan if x is None else x for x in trials[k]], dtype=float) if k == "t_stand_s"
                       else np.asarray(trials[k]) for k in PAIRED_COLUMNS}
+    if CAUSE_COLUMN in trials:
+        causes = trials[CAUSE_COLUMN]
+        unknown = sorted({str(c) for c in causes if c is not None and c not in FAILURE_CAUSES})
+        if len(causes) != data["trials"]["lane"].size or unknown:
+            raise NotComparable(f"{path}: its trials' {CAUSE_COLUMN!r} column is not one cause per trial "
+                                f"(length {len(causes)}, unknown causes {unknown}); re-run evaluate.py to rewrite it")
+        data["trials"][CAUSE_COLUMN] = np.array(causes, dtype=object)
     data["path"] = str(path)
     return data
 
@@ -92,6 +104,9 @@ class Comparison:
     t_stand_both: int
     t_stand_median_s: tuple[float, float]
     t_stand_paired_median_change_s: float
+    # {"only_a": why B fails the trials that stand only with A, "only_b": why A fails those only B stands in}, each
+    # a count per FAILURE_CAUSES; None unless both files carry the per-trial causes.
+    discordant_causes: dict[str, dict[str, int]] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -110,6 +125,7 @@ class Comparison:
             f"{self.only_b} only with B, {self.neither_stands} in neither; exact McNemar p {self.mcnemar_p:.3g}. "
             f"{self.same_outcome} end the same way (stood, fell or neither) in both. Paired change of t_stand "
             f"(B - A, median): {self.t_stand_paired_median_change_s:+.2f} s.",
+            *self._discordant_lines(),
             "",
             "| lane | seat (m) | trials | A success (%) | B success (%) | only A | only B | McNemar p |",
             "|---|---:|---:|---:|---:|---:|---:|---:|",
@@ -119,6 +135,19 @@ class Comparison:
                          f"{lane['success_pct'][0]:.1f} | {lane['success_pct'][1]:.1f} | {lane['only_a']} | "
                          f"{lane['only_b']} | {lane['mcnemar_p']:.3g} |")
         return "\n".join(lines)
+
+    def _discordant_lines(self) -> list[str]:
+        if self.discordant_causes is None:
+            return []
+        words = {FELL_BEFORE_GATE: "fell before the head first reached the gate", FELL_AFTER_GATE: "fell after it",
+                 NEVER_REACHED_GATE: "never reached it", UNBALANCED: "stood but not balanced through the final second"}
+        out = []
+        for key, n, stands, fails in (("only_a", self.only_a, "A", "B"), ("only_b", self.only_b, "B", "A")):
+            if n:
+                counts = self.discordant_causes[key]
+                out.append(f"Of the {n} trials that stand only with {stands}, with {fails}: "
+                           + ", ".join(f"{counts[c]} {words[c]}" for c in FAILURE_CAUSES if counts[c]) + ".")
+        return ["", " ".join(out)] if out else []
 
 
 def _median_or_nan(x: np.ndarray) -> float:
@@ -163,6 +192,11 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     ok = np.isfinite(t_a) & np.isfinite(t_b)
     t_a, t_b = t_a[ok], t_b[ok]
     only_a, only_b = int((sa & ~sb).sum()), int((sb & ~sa).sum())
+    discordant = None
+    if CAUSE_COLUMN in ta and CAUSE_COLUMN in tb:
+        discordant = {key: {c: int(((causes == c) & mask).sum()) for c in FAILURE_CAUSES}
+                      for key, causes, mask in (("only_a", tb[CAUSE_COLUMN], sa & ~sb),
+                                                ("only_b", ta[CAUSE_COLUMN], sb & ~sa))}
     return Comparison(
         a=name_a, b=name_b, num_trials=int(sa.size),
         success_pct=(100.0 * sa.mean(), 100.0 * sb.mean()),
@@ -170,5 +204,5 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
         both_stand=int(both.sum()), only_a=only_a, only_b=only_b, neither_stands=int((~sa & ~sb).sum()),
         mcnemar_p=mcnemar_exact_p(only_a, only_b), same_outcome=int((oa == ob).sum()), outcome_table=table,
         lanes=lanes, t_stand_both=int(t_a.size), t_stand_median_s=(_median_or_nan(t_a), _median_or_nan(t_b)),
-        t_stand_paired_median_change_s=_median_or_nan(t_b - t_a),
+        t_stand_paired_median_change_s=_median_or_nan(t_b - t_a), discordant_causes=discordant,
     )

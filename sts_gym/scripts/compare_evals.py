@@ -9,6 +9,8 @@ from the same pose in both); the policies, the checkpoints, the simulators (--ba
 differ. Prints success and falls of each, the trials that stand only with A and only with B with the exact
 McNemar p (is the difference more than chance?), how many trials end the same way in both (the sim-to-sim figure
 for one policy in two simulators), per-lane success, and the paired change of t_stand over the trials both stand in.
+Where both files carry the per-trial failure causes (evaluate.py writes them), the trials that stand with only one
+are sorted by why they fail with the other (fell before or after the gate, never reached it, unbalanced at the end).
 """
 
 from __future__ import annotations
