@@ -187,6 +187,12 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     b07 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
                   load_evaluation(chunks / "beta_min_0.7_2443_evaluation.json"))
     assert b07.same_outcome == 397 and (b07.only_a, b07.only_b) == (2, 0)
+    # 2664 (`pose` 4 from 2443) against 2443 in C: 3 trials to 7, and why each loses its trials.
+    pose4 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
+                    load_evaluation(chunks / "pose_4.0_2664_evaluation_mujoco.json"))
+    assert (pose4.only_a, pose4.only_b) == (3, 7) and round(pose4.mcnemar_p, 2) == 0.34
+    assert pose4.discordant_causes["only_b"]["unbalanced_final_second"] == 4
+    assert pose4.discordant_causes["only_a"]["fell_before_gate"] == 3
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):

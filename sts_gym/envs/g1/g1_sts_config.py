@@ -158,6 +158,7 @@ class G1StsCfg(HumanoidCfg):
             cop_centring = RewardTerm(2.0, stage="rising", params={"k": 15.0})
             pitch_rate = RewardTerm(0.5, stage="rise_low")
             # standing (rho >= 0.8)
+            # At 10 from 2443 (beta floor 0.7, CPU) success fell to 40.2%; every fall came after 27 s of the trial.
             head_height_stand = RewardTerm(6.0, stage="standing", params={"k": 30.0})
             torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
             # Not the paper's. The paper's released evaluator reads the trunk tilt of its success test off the
@@ -167,6 +168,8 @@ class G1StsCfg(HumanoidCfg):
             # from 2443 (beta floor 0.7, CPU) success fell from 97.8% to 83.2%: it stood, then fell after 30 s.
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
+            # At 4 from 2443 (beta floor 0.7, CPU, one seed): 98.8% in C, 2443's trials that sank now stood; McNemar p
+            # 0.34 against 2443, so the default stays until a second seed or a larger sample agrees.
             pose = RewardTerm(2.0, stage="standing", params={"k": 10.0})
             # Not the paper's; off. `pose` over the arms. Standing, iteration 1900 takes its elbows and wrists to their
             # stops within 12 s and its right shoulder roll past its range by 36 s (7.6% of S_q's steps): the arms'
