@@ -122,21 +122,25 @@ def test_the_out_stem_keeps_its_dots_and_drops_a_json_or_md_ending(tmp_path, cap
     assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["a.json", f"{written}.json", f"{written}.md"])
 
 
-def test_columns_the_pairing_does_not_read_may_be_ragged(tmp_path):
-    a = _evaluation(tmp_path / "a.json", [1, 0, 0], [0, 1, 0], [3.0, None, 4.0])
-    data = json.loads(a.read_text())
-    data["trials"]["failure"] = [None, "fell_before_gate", "unbalanced_final_second"]
-    data["trials"]["unbalanced_parts"] = [None, None, ["head_low", "tilted"]]
-    a.write_text(json.dumps(data))
-    c = compare(load_evaluation(a), load_evaluation(a))
-    assert c.same_outcome == 3 and c.both_stand == 1
+def _with_columns(path: Path, **columns) -> Path:
+    """The evaluation file at `path` with more per-trial columns (as evaluate.py writes `failure` and
+    `unbalanced_parts`)."""
+    data = json.loads(path.read_text())
+    data["trials"].update({k: list(v) for k, v in columns.items()})
+    path.write_text(json.dumps(data))
+    return path
 
 
 def _with_causes(path: Path, causes) -> Path:
-    data = json.loads(path.read_text())
-    data["trials"]["failure"] = list(causes)
-    path.write_text(json.dumps(data))
-    return path
+    return _with_columns(path, failure=causes)
+
+
+def test_columns_the_pairing_does_not_read_may_be_ragged(tmp_path):
+    a = _with_columns(_evaluation(tmp_path / "a.json", [1, 0, 0], [0, 1, 0], [3.0, None, 4.0]),
+                      failure=[None, "fell_before_gate", "unbalanced_final_second"],
+                      unbalanced_parts=[None, None, ["head_low", "tilted"]])
+    c = compare(load_evaluation(a), load_evaluation(a))
+    assert c.same_outcome == 3 and c.both_stand == 1
 
 
 def test_the_trials_that_stand_with_one_only_are_sorted_by_why_the_other_fails(tmp_path, capsys):
