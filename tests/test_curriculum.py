@@ -2,6 +2,7 @@
 
 import json
 import math
+import warnings
 from types import SimpleNamespace
 
 import pytest
@@ -381,6 +382,31 @@ def test_global_eval_beta_follows_the_level_after_an_old_state():
     _finish(cur, [True] * 35)
     assert _levels(cur) == [8] * 35
     assert cur.eval_beta_max() == pytest.approx(0.68)
+
+
+def test_state_trained_to_another_beta_floor_is_evaluated_at_it():
+    """A checkpoint trained with --set curriculum.beta_min=0.7, loaded with the default floor (0.6, same levels)."""
+    trained = _cur(4, beta_step=0.04, beta_min=0.7)
+    trained.level.fill_(trained.top_level)
+    cur = _cur(4, beta_step=0.04)
+    assert cur.num_levels == trained.num_levels and cur.eval_beta_max() == pytest.approx(0.6)
+    with pytest.warns(UserWarning, match=r"lowers beta 1 -> 0.7, this config's 1 -> 0.6: it is evaluated at "
+                                         r"beta_max 0.7.*--set curriculum.beta_min=0.7"):
+        cur.load_state_dict(json.loads(json.dumps(trained.state_dict())))
+    assert cur.eval_beta_max() == pytest.approx(0.7)
+    cur.freeze()
+    torch.testing.assert_close(cur.beta_max, torch.full((4,), 0.7))
+    cur.unfreeze()
+    _finish(cur, [True] * 4)  # training on: this config's levels again
+    assert cur.eval_beta_max() == pytest.approx(0.6)
+
+
+def test_state_of_the_same_curriculum_loads_without_a_warning():
+    a = _cur(4, beta_step=0.04)
+    a.level.fill_(a.top_level)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _cur(4, beta_step=0.04).load_state_dict(json.loads(json.dumps(a.state_dict())))
 
 
 def _drive(cur, g, steps):

@@ -46,7 +46,8 @@ NOTES = (
     "DoF jitter uses the seated start as q_{-1}; action jitter uses a_{-1} = 0.",
     "Means other than success/fall exclude early-terminated trials; 'overall' is the mean of the per-lane figures.",
     "The curriculum is frozen during evaluation: the assist force is 0 and beta_max is the final curriculum level's "
-    "(a global-gate or earlier checkpoint: the beta_max it was trained at).",
+    "(a global-gate or earlier checkpoint, or one trained with other levels than the config's: the beta_max it was "
+    "trained at).",
 )
 
 

@@ -22,6 +22,7 @@ Per-step call order in the env (all on the device, no host sync)::
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -316,6 +317,25 @@ class AssistCurriculum:
         self.num_passes.fill_(int(d.get("num_passes", 0)))
         self.episode_start_level.copy_(self.level)
         self._refresh_level_values()
+        self._keep_trained_beta(d)
+
+    def _keep_trained_beta(self, d: Mapping[str, Any]) -> None:
+        """A checkpoint trained with other action bounds per level (e.g. ``--set curriculum.beta_min=0.7``) is
+        evaluated at the bound it was trained to, not at this config's, until training updates the curriculum."""
+        if "beta_of_level" not in d:
+            return
+        saved = torch.as_tensor(d["beta_of_level"], dtype=torch.float32)
+        own = self.beta_of_level.cpu()
+        if saved.shape == own.shape and torch.allclose(saved, own, atol=1e-6):
+            return
+        at = self.top_level if self.mode == "per_env" else int(self.level[0])
+        self.eval_beta_override = float(d.get("eval_beta_max", saved[at]))
+        warnings.warn(
+            f"the checkpoint's curriculum lowers beta {float(saved[0]):g} -> {float(saved.min()):g}, this config's "
+            f"{float(own[0]):g} -> {float(own.min()):g}: it is evaluated at beta_max {self.eval_beta_override:g}, "
+            f"the bound it was trained to, but training on from it follows this config; to go on as it was trained, "
+            f"pass the curriculum settings it was trained with (e.g. --set curriculum.beta_min={float(saved.min()):g})",
+            stacklevel=2)
 
     def _load_scalar_state(self, d: Mapping[str, Any]) -> None:
         """A checkpoint of the earlier single-gate curriculum (one F_max and beta_max): every env at the nearest
