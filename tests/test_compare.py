@@ -178,12 +178,12 @@ def test_a_cause_column_that_does_not_fit_the_trials_is_refused(tmp_path, causes
 
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
-    its 400 trials the same way in MuJoCo Warp and in C."""
+    its 400 trials the same way in MuJoCo Warp and in C; so does 2664, the release, 397 of them."""
     c1900 = load_evaluation(RELEASE / "iteration_1900" / "evaluation_mujoco.json")
-    c2166 = load_evaluation(RELEASE / "evaluation_mujoco.json")
+    c2166 = load_evaluation(RELEASE / "iteration_2166" / "evaluation_mujoco.json")
     vs = compare(c1900, c2166)
     assert (vs.only_a, vs.only_b) == (3, 14) and round(vs.mcnemar_p, 3) == 0.013
-    sim2sim = compare(load_evaluation(RELEASE / "evaluation.json"), c2166)
+    sim2sim = compare(load_evaluation(RELEASE / "iteration_2166" / "evaluation.json"), c2166)
     assert sim2sim.same_outcome == 395
     assert np.isclose(sim2sim.success_pct[0], 98.5)
     # 2443 (beta floor 0.7): its C file carries the per-trial failure causes, ragged columns included.
@@ -197,6 +197,12 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert (pose4.only_a, pose4.only_b) == (3, 7) and round(pose4.mcnemar_p, 2) == 0.34
     assert pose4.discordant_causes["only_b"]["unbalanced_final_second"] == 4
     assert pose4.discordant_causes["only_a"]["fell_before_gate"] == 3
+    c2664 = load_evaluation(RELEASE / "evaluation_mujoco.json")
+    release = compare(c2664, load_evaluation(RELEASE / "evaluation.json"))
+    assert release.same_outcome == 397 and (release.only_a, release.only_b) == (2, 1)
+    assert np.isclose(release.success_pct[1], 98.5)
+    seed24 = compare(load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json"), c2664)
+    assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):

@@ -280,7 +280,7 @@ def test_assist_force_is_applied_to_the_pelvis(env):
     env.set_evaluation_mode()
     env.step(torch.zeros(N, 29))
     assert (env.sim.xfrc_applied[:, env.root_body, 2] == 0).all()
-    torch.testing.assert_close(env.beta_max, torch.full((N,), 0.6))  # the final curriculum level's
+    torch.testing.assert_close(env.beta_max, torch.full((N,), 0.7))  # the final curriculum level's
     env.evaluation = False
     env.curriculum.unfreeze()
     assert (env.curriculum.f_max == 200.0).all()

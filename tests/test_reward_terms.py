@@ -105,8 +105,8 @@ def test_config_instances_own_their_terms():
     a, b = G1StsCfg(), G1StsCfg()
     a.rewards.terms.pose.weight = 0.0
     a.rewards.terms.pose.params["k"] = 1.0
-    assert b.rewards.terms.pose == RewardTerm(2.0, stage="standing", params={"k": 10.0})
-    assert G1StsCfg.rewards.terms.pose.weight == 2.0 and G1StsCfg().rewards.terms.pose.params == {"k": 10.0}
+    assert b.rewards.terms.pose == RewardTerm(4.0, stage="standing", params={"k": 10.0})
+    assert G1StsCfg.rewards.terms.pose.weight == 4.0 and G1StsCfg().rewards.terms.pose.params == {"k": 10.0}
     assert HumanoidCfg().rewards.terms.__dict__ == {}
 
 

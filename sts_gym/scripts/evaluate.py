@@ -73,7 +73,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     check_protocol_args(p, args)
     if args.beta_max is not None and not (math.isfinite(args.beta_max) and args.beta_max > 0):
-        p.error(f"--beta-max must be a positive number (the delta law's action bound, 0.6 for the shipped policy), "
+        p.error(f"--beta-max must be a positive number (the delta law's action bound, 0.7 for the shipped policy), "
                 f"got {args.beta_max}")
     if args.num_envs is not None:
         p.error("--num_envs is not used here: the batch is --lanes x --resets (one env per trial; --forces x --resets "
