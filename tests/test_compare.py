@@ -203,6 +203,9 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert np.isclose(release.success_pct[1], 98.5)
     seed24 = compare(load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json"), c2664)
     assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
+    seed24_sims = compare(load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json"),
+                          load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation.json"))
+    assert seed24_sims.same_outcome == 400 and seed24_sims.success_pct == (100.0, 100.0)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
