@@ -201,10 +201,10 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     release = compare(c2664, load_evaluation(RELEASE / "evaluation.json"))
     assert release.same_outcome == 397 and (release.only_a, release.only_b) == (2, 1)
     assert np.isclose(release.success_pct[1], 98.5)
-    seed24 = compare(load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json"), c2664)
+    c2655 = load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json")
+    seed24 = compare(c2655, c2664)
     assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
-    seed24_sims = compare(load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json"),
-                          load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation.json"))
+    seed24_sims = compare(c2655, load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation.json"))
     assert seed24_sims.same_outcome == 400 and seed24_sims.success_pct == (100.0, 100.0)
 
 
