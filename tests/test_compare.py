@@ -178,7 +178,7 @@ def test_a_cause_column_that_does_not_fit_the_trials_is_refused(tmp_path, causes
 
 def test_the_published_comparisons_of_the_release_follow_from_its_files():
     """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
-    its 400 trials the same way in MuJoCo Warp and in C; so does 2664, the release, 397 of them."""
+    its 400 trials the same way in MuJoCo Warp and in C; 2664 397 of them; 2655, the release, all 400."""
     c1900 = load_evaluation(RELEASE / "iteration_1900" / "evaluation_mujoco.json")
     c2166 = load_evaluation(RELEASE / "iteration_2166" / "evaluation_mujoco.json")
     vs = compare(c1900, c2166)
@@ -193,19 +193,19 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert b07.same_outcome == 397 and (b07.only_a, b07.only_b) == (2, 0)
     # 2664 (`pose` 4 from 2443) against 2443 in C: 3 trials to 7, and why each loses its trials.
     pose4 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
-                    load_evaluation(chunks / "pose_4.0_2664_evaluation_mujoco.json"))
+                    load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json"))
     assert (pose4.only_a, pose4.only_b) == (3, 7) and round(pose4.mcnemar_p, 2) == 0.34
     assert pose4.discordant_causes["only_b"]["unbalanced_final_second"] == 4
     assert pose4.discordant_causes["only_a"]["fell_before_gate"] == 3
-    c2664 = load_evaluation(RELEASE / "evaluation_mujoco.json")
-    release = compare(c2664, load_evaluation(RELEASE / "evaluation.json"))
-    assert release.same_outcome == 397 and (release.only_a, release.only_b) == (2, 1)
-    assert np.isclose(release.success_pct[1], 98.5)
-    c2655 = load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation_mujoco.json")
+    c2664 = load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json")
+    sims2664 = compare(c2664, load_evaluation(RELEASE / "iteration_2664" / "evaluation.json"))
+    assert sims2664.same_outcome == 397 and (sims2664.only_a, sims2664.only_b) == (2, 1)
+    assert np.isclose(sims2664.success_pct[1], 98.5)
+    c2655 = load_evaluation(RELEASE / "evaluation_mujoco.json")
     seed24 = compare(c2655, c2664)
     assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
-    seed24_sims = compare(c2655, load_evaluation(chunks / "pose_4.0_seed24_2655_evaluation.json"))
-    assert seed24_sims.same_outcome == 400 and seed24_sims.success_pct == (100.0, 100.0)
+    release = compare(c2655, load_evaluation(RELEASE / "evaluation.json"))
+    assert release.same_outcome == 400 and release.success_pct == (100.0, 100.0)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):

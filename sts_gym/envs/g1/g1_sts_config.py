@@ -95,8 +95,8 @@ class G1StsCfg(HumanoidCfg):
         # 10 passes, so an env needs 10 successful episodes, not 20, to reach the final level.
         beta_step = 0.04
         # Not the paper's (its released checkpoint stopped at beta_max 0.6). At 0.6 the clip drives the hip pitch at
-        # 0.44 rad/s at most and the release before 2664 (2166) rose in 4.2 s; trained on at 0.7, 2443 and 2664 rise
-        # in 3.1-3.2 s (the README's Results).
+        # 0.44 rad/s at most and iteration 2166 (trained at 0.6) rose in 4.2 s; trained on at 0.7, 2443, 2664 and the
+        # release 2655 rise in 3.0-3.2 s (the README's Results).
         beta_min = 0.7
         window = 35  # global mode: completed episodes, at least ...
         global_window_per_env = 0.25  # ... this many per env
@@ -171,7 +171,7 @@ class G1StsCfg(HumanoidCfg):
             # from 2443 (beta floor 0.7, CPU) success fell from 97.8% to 83.2%: it stood, then fell after 30 s.
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
-            # 4, not 2: the weight the shipped policy (2664) was trained on with. At k 10 the term pays about 1e-13 per
+            # 4, not 2: the weight the shipped policy (2655) was trained on with. At k 10 the term pays about 1e-13 per
             # episode (its logged sums in both chunks from 2443), so the weight changes the reward by nothing that
             # matters: the two chunks at 4 (98.8% and 100% in C) are, in effect, the beta-0.7 chunk on other seeds.
             pose = RewardTerm(4.0, stage="standing", params={"k": 10.0})
