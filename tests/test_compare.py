@@ -206,6 +206,14 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
     release = compare(c2655, load_evaluation(RELEASE / "evaluation.json"))
     assert release.same_outcome == 400 and release.success_pct == (100.0, 100.0)
+    # The other seeds of 2655's chunk lose to it on the draw that chose it; on a fresh draw 2664 and 2655 tie.
+    for name, lost in (("pose_4.0_seed26_2677", 8), ("pose_2.0_seed25_2690", 11)):
+        other = compare(c2655, load_evaluation(chunks / f"{name}_evaluation_mujoco.json"))
+        assert (other.only_a, other.only_b) == (lost, 0)
+    fresh = compare(load_evaluation(RELEASE / "evaluation_mujoco_seed2.json"),
+                    load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco_seed2.json"))
+    assert (fresh.only_a, fresh.only_b) == (5, 8) and round(fresh.mcnemar_p, 2) == 0.58
+    assert fresh.success_pct == (97.75, 98.5)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
