@@ -172,8 +172,8 @@ class G1StsCfg(HumanoidCfg):
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
             # 4, not 2: the weight the shipped policy (2655) was trained on with. At k 10 the term pays about 1e-13 per
-            # episode (its logged sums in both chunks from 2443), so the weight changes the reward by nothing that
-            # matters: the two chunks at 4 (98.8% and 100% in C) are, in effect, the beta-0.7 chunk on other seeds.
+            # episode (its logged sums in the chunks from 2443), so the weight changes the reward by nothing that
+            # matters: three chunks at 4 and two at 2 from 2443 gave 97.0-100% in C, one chunk on five seeds.
             pose = RewardTerm(4.0, stage="standing", params={"k": 10.0})
             # Not the paper's; off. `pose` over the arms. Standing, iteration 1900 takes its elbows and wrists to their
             # stops within 12 s and its right shoulder roll past its range by 36 s (7.6% of S_q's steps): the arms'
