@@ -214,6 +214,9 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
                     load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco_seed2.json"))
     assert (fresh.only_a, fresh.only_b) == (5, 8) and round(fresh.mcnemar_p, 2) == 0.58
     assert fresh.success_pct == (97.75, 98.5)
+    fresh3 = compare(load_evaluation(RELEASE / "evaluation_mujoco_seed3.json"),
+                     load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco_seed3.json"))
+    assert (fresh3.only_a, fresh3.only_b) == (1, 5) and fresh3.success_pct == (98.5, 99.5)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
