@@ -192,12 +192,11 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
                   load_evaluation(chunks / "beta_min_0.7_2443_evaluation.json"))
     assert b07.same_outcome == 397 and (b07.only_a, b07.only_b) == (2, 0)
     # 2664 (`pose` 4 from 2443) against 2443 in C: 3 trials to 7, and why each loses its trials.
-    pose4 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
-                    load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json"))
+    c2664 = load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json")
+    pose4 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"), c2664)
     assert (pose4.only_a, pose4.only_b) == (3, 7) and round(pose4.mcnemar_p, 2) == 0.34
     assert pose4.discordant_causes["only_b"]["unbalanced_final_second"] == 4
     assert pose4.discordant_causes["only_a"]["fell_before_gate"] == 3
-    c2664 = load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json")
     sims2664 = compare(c2664, load_evaluation(RELEASE / "iteration_2664" / "evaluation.json"))
     assert sims2664.same_outcome == 397 and (sims2664.only_a, sims2664.only_b) == (2, 1)
     assert np.isclose(sims2664.success_pct[1], 98.5)
@@ -210,13 +209,11 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     for name, lost in (("pose_4.0_seed26_2677", 8), ("pose_2.0_seed25_2690", 11)):
         other = compare(c2655, load_evaluation(chunks / f"{name}_evaluation_mujoco.json"))
         assert (other.only_a, other.only_b) == (lost, 0)
-    fresh = compare(load_evaluation(RELEASE / "evaluation_mujoco_seed2.json"),
-                    load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco_seed2.json"))
-    assert (fresh.only_a, fresh.only_b) == (5, 8) and round(fresh.mcnemar_p, 2) == 0.58
-    assert fresh.success_pct == (97.75, 98.5)
-    fresh3 = compare(load_evaluation(RELEASE / "evaluation_mujoco_seed3.json"),
-                     load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco_seed3.json"))
-    assert (fresh3.only_a, fresh3.only_b) == (1, 5) and fresh3.success_pct == (98.5, 99.5)
+    for draw, only, success, p in (("seed2", (5, 8), (97.75, 98.5), 0.58), ("seed3", (1, 5), (98.5, 99.5), 0.22)):
+        fresh = compare(load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json"),
+                        load_evaluation(RELEASE / "iteration_2664" / f"evaluation_mujoco_{draw}.json"))
+        assert (fresh.only_a, fresh.only_b) == only and fresh.success_pct == success
+        assert round(fresh.mcnemar_p, 2) == p, draw
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
