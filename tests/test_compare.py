@@ -205,15 +205,20 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
     release = compare(c2655, load_evaluation(RELEASE / "evaluation.json"))
     assert release.same_outcome == 400 and release.success_pct == (100.0, 100.0)
-    # The other seeds of 2655's chunk lose to it on the draw that chose it; on a fresh draw 2664 and 2655 tie.
+    # The other seeds of 2655's chunk lose to it on the draw that chose it; on four fresh draws 2664 and 2655 tie.
     for name, lost in (("pose_4.0_seed26_2677", 8), ("pose_2.0_seed25_2690", 11)):
         other = compare(c2655, load_evaluation(chunks / f"{name}_evaluation_mujoco.json"))
         assert (other.only_a, other.only_b) == (lost, 0)
-    for draw, only, success, p in (("seed2", (5, 8), (97.75, 98.5), 0.58), ("seed3", (1, 5), (98.5, 99.5), 0.22)):
+    fresh_draws = (("seed2", (5, 8), (97.75, 98.5), 0.58), ("seed3", (1, 5), (98.5, 99.5), 0.22),
+                   ("seed4", (7, 5), (98.75, 98.25), 0.77), ("seed5", (3, 3), (98.75, 98.75), 1.0))
+    pooled = np.zeros(2, dtype=int)
+    for draw, only, success, p in fresh_draws:
         fresh = compare(load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json"),
                         load_evaluation(RELEASE / "iteration_2664" / f"evaluation_mujoco_{draw}.json"))
         assert (fresh.only_a, fresh.only_b) == only and fresh.success_pct == success
         assert round(fresh.mcnemar_p, 2) == p, draw
+        pooled += (fresh.only_a, fresh.only_b)
+    assert tuple(pooled) == (16, 21)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
