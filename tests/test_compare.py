@@ -218,7 +218,7 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
         assert (fresh.only_a, fresh.only_b) == only and fresh.success_pct == success
         assert round(fresh.mcnemar_p, 2) == p, draw
         pooled += (fresh.only_a, fresh.only_b)
-    assert tuple(pooled) == (16, 21)
+    assert tuple(pooled) == (16, 21) and round(mcnemar_exact_p(*pooled), 2) == 0.51
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
