@@ -219,6 +219,15 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
         assert round(fresh.mcnemar_p, 2) == p, draw
         pooled += (fresh.only_a, fresh.only_b)
     assert tuple(pooled) == (16, 21) and round(mcnemar_exact_p(*pooled), 2) == 0.51
+    # Two chunks from 2655, chosen on a fresh draw: one loses five points, the other keeps 2655's figures.
+    from2655 = RELEASE / "cpu_chunks_from_2655"
+    c2655_seed2 = load_evaluation(RELEASE / "evaluation_mujoco_seed2.json")
+    lost = compare(c2655_seed2, load_evaluation(from2655 / "seed27_2813_evaluation_mujoco_seed2.json"))
+    assert (lost.only_a, lost.only_b) == (22, 6) and lost.mcnemar_p < 0.005
+    kept = compare(c2655_seed2, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco_seed2.json"))
+    assert (kept.only_a, kept.only_b) == (3, 6) and kept.success_pct == (97.75, 98.5)
+    same = compare(c2655, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco.json"))
+    assert same.same_outcome == 400
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
