@@ -228,6 +228,12 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert (kept.only_a, kept.only_b) == (3, 6) and kept.success_pct == (97.75, 98.5)
     same = compare(c2655, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco.json"))
     assert same.same_outcome == 400
+    only = np.zeros(2, dtype=int)
+    for draw in ("seed2", "seed3", "seed4", "seed5"):
+        paired = compare(load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json"),
+                         load_evaluation(from2655 / f"seed28_2816_evaluation_mujoco_{draw}.json"))
+        only += (paired.only_a, paired.only_b)
+    assert tuple(only) == (14, 20) and round(mcnemar_exact_p(*only), 2) == 0.39
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
