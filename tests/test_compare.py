@@ -211,9 +211,10 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
         assert (other.only_a, other.only_b) == (lost, 0)
     fresh_draws = (("seed2", (5, 8), (97.75, 98.5), 0.58), ("seed3", (1, 5), (98.5, 99.5), 0.22),
                    ("seed4", (7, 5), (98.75, 98.25), 0.77), ("seed5", (3, 3), (98.75, 98.75), 1.0))
+    c2655_fresh = {draw: load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json") for draw, *_ in fresh_draws}
     pooled = np.zeros(2, dtype=int)
     for draw, only, success, p in fresh_draws:
-        fresh = compare(load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json"),
+        fresh = compare(c2655_fresh[draw],
                         load_evaluation(RELEASE / "iteration_2664" / f"evaluation_mujoco_{draw}.json"))
         assert (fresh.only_a, fresh.only_b) == only and fresh.success_pct == success
         assert round(fresh.mcnemar_p, 2) == p, draw
@@ -221,17 +222,15 @@ def test_the_published_comparisons_of_the_release_follow_from_its_files():
     assert tuple(pooled) == (16, 21) and round(mcnemar_exact_p(*pooled), 2) == 0.51
     # Two chunks from 2655, chosen on a fresh draw: one loses five points, the other keeps 2655's figures.
     from2655 = RELEASE / "cpu_chunks_from_2655"
-    c2655_seed2 = load_evaluation(RELEASE / "evaluation_mujoco_seed2.json")
-    lost = compare(c2655_seed2, load_evaluation(from2655 / "seed27_2813_evaluation_mujoco_seed2.json"))
+    lost = compare(c2655_fresh["seed2"], load_evaluation(from2655 / "seed27_2813_evaluation_mujoco_seed2.json"))
     assert (lost.only_a, lost.only_b) == (22, 6) and lost.mcnemar_p < 0.005
-    kept = compare(c2655_seed2, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco_seed2.json"))
-    assert (kept.only_a, kept.only_b) == (3, 6) and kept.success_pct == (97.75, 98.5)
     same = compare(c2655, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco.json"))
     assert same.same_outcome == 400
     only = np.zeros(2, dtype=int)
-    for draw in ("seed2", "seed3", "seed4", "seed5"):
-        paired = compare(load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json"),
-                         load_evaluation(from2655 / f"seed28_2816_evaluation_mujoco_{draw}.json"))
+    for draw, per_draw, success in (("seed2", (3, 6), (97.75, 98.5)), ("seed3", (4, 6), (98.5, 99.0)),
+                                    ("seed4", (5, 5), (98.75, 98.75)), ("seed5", (2, 3), (98.75, 99.0))):
+        paired = compare(c2655_fresh[draw], load_evaluation(from2655 / f"seed28_2816_evaluation_mujoco_{draw}.json"))
+        assert (paired.only_a, paired.only_b) == per_draw and paired.success_pct == success, draw
         only += (paired.only_a, paired.only_b)
     assert tuple(only) == (14, 20) and round(mcnemar_exact_p(*only), 2) == 0.39
 
