@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -176,63 +177,94 @@ def test_a_cause_column_that_does_not_fit_the_trials_is_refused(tmp_path, causes
         load_evaluation(a)
 
 
-def test_the_published_comparisons_of_the_release_follow_from_its_files():
-    """The README's figures: 14 trials stand only with 2166 and 3 only with 1900 in C (p 0.013); 2166 ends 395 of
-    its 400 trials the same way in MuJoCo Warp and in C; 2664 397 of them; 2655, the release, all 400."""
-    c1900 = load_evaluation(RELEASE / "iteration_1900" / "evaluation_mujoco.json")
-    c2166 = load_evaluation(RELEASE / "iteration_2166" / "evaluation_mujoco.json")
-    vs = compare(c1900, c2166)
-    assert (vs.only_a, vs.only_b) == (3, 14) and round(vs.mcnemar_p, 3) == 0.013
-    sim2sim = compare(load_evaluation(RELEASE / "iteration_2166" / "evaluation.json"), c2166)
-    assert sim2sim.same_outcome == 395
-    assert np.isclose(sim2sim.success_pct[0], 98.5)
-    # 2443 (beta floor 0.7): its C file carries the per-trial failure causes, ragged columns included.
-    chunks = RELEASE / "cpu_chunks_from_2166"
-    b07 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"),
-                  load_evaluation(chunks / "beta_min_0.7_2443_evaluation.json"))
-    assert b07.same_outcome == 397 and (b07.only_a, b07.only_b) == (2, 0)
-    # 2664 (`pose` 4 from 2443) against 2443 in C: 3 trials to 7, and why each loses its trials.
-    c2664 = load_evaluation(RELEASE / "iteration_2664" / "evaluation_mujoco.json")
-    pose4 = compare(load_evaluation(chunks / "beta_min_0.7_2443_evaluation_mujoco.json"), c2664)
-    assert (pose4.only_a, pose4.only_b) == (3, 7) and round(pose4.mcnemar_p, 2) == 0.34
-    assert pose4.discordant_causes["only_b"]["unbalanced_final_second"] == 4
-    assert pose4.discordant_causes["only_a"]["fell_before_gate"] == 3
-    sims2664 = compare(c2664, load_evaluation(RELEASE / "iteration_2664" / "evaluation.json"))
-    assert sims2664.same_outcome == 397 and (sims2664.only_a, sims2664.only_b) == (2, 1)
-    assert np.isclose(sims2664.success_pct[1], 98.5)
-    c2655 = load_evaluation(RELEASE / "evaluation_mujoco.json")
-    seed24 = compare(c2655, c2664)
-    assert (seed24.only_a, seed24.only_b) == (5, 0) and round(seed24.mcnemar_p, 3) == 0.062
-    release = compare(c2655, load_evaluation(RELEASE / "evaluation.json"))
-    assert release.same_outcome == 400 and release.success_pct == (100.0, 100.0)
-    # The other seeds of 2655's chunk lose to it on the draw that chose it; on four fresh draws 2664 and 2655 tie.
-    for name, lost in (("pose_4.0_seed26_2677", 8), ("pose_2.0_seed25_2690", 11)):
-        other = compare(c2655, load_evaluation(chunks / f"{name}_evaluation_mujoco.json"))
-        assert (other.only_a, other.only_b) == (lost, 0)
-    fresh_draws = (("seed2", (5, 8), (97.75, 98.5), 0.58), ("seed3", (1, 5), (98.5, 99.5), 0.22),
-                   ("seed4", (7, 5), (98.75, 98.25), 0.77), ("seed5", (3, 3), (98.75, 98.75), 1.0))
-    c2655_fresh = {draw: load_evaluation(RELEASE / f"evaluation_mujoco_{draw}.json") for draw, *_ in fresh_draws}
-    pooled = np.zeros(2, dtype=int)
-    for draw, only, success, p in fresh_draws:
-        fresh = compare(c2655_fresh[draw],
-                        load_evaluation(RELEASE / "iteration_2664" / f"evaluation_mujoco_{draw}.json"))
-        assert (fresh.only_a, fresh.only_b) == only and fresh.success_pct == success
-        assert round(fresh.mcnemar_p, 2) == p, draw
-        pooled += (fresh.only_a, fresh.only_b)
-    assert tuple(pooled) == (16, 21) and round(mcnemar_exact_p(*pooled), 2) == 0.51
-    # Two chunks from 2655, chosen on a fresh draw: one loses five points, the other keeps 2655's figures.
-    from2655 = RELEASE / "cpu_chunks_from_2655"
-    lost = compare(c2655_fresh["seed2"], load_evaluation(from2655 / "seed27_2813_evaluation_mujoco_seed2.json"))
-    assert (lost.only_a, lost.only_b) == (22, 6) and lost.mcnemar_p < 0.005
-    same = compare(c2655, load_evaluation(from2655 / "seed28_2816_evaluation_mujoco.json"))
-    assert same.same_outcome == 400
-    only = np.zeros(2, dtype=int)
-    for draw, per_draw, success in (("seed2", (3, 6), (97.75, 98.5)), ("seed3", (4, 6), (98.5, 99.0)),
-                                    ("seed4", (5, 5), (98.75, 98.75)), ("seed5", (2, 3), (98.75, 99.0))):
-        paired = compare(c2655_fresh[draw], load_evaluation(from2655 / f"seed28_2816_evaluation_mujoco_{draw}.json"))
-        assert (paired.only_a, paired.only_b) == per_draw and paired.success_pct == success, draw
-        only += (paired.only_a, paired.only_b)
-    assert tuple(only) == (14, 20) and round(mcnemar_exact_p(*only), 2) == 0.39
+@functools.cache
+def _shipped(relative: str) -> dict:
+    return load_evaluation(RELEASE / relative)
+
+
+FROM_2166, FROM_2655 = "cpu_chunks_from_2166/", "cpu_chunks_from_2655/"
+C_2655, GPU_2655 = "evaluation_mujoco{}.json", "evaluation{}.json"
+C_2664, GPU_2664 = "iteration_2664/evaluation_mujoco{}.json", "iteration_2664/evaluation{}.json"
+C_2816, GPU_2816 = FROM_2655 + "seed28_2816_evaluation_mujoco{}.json", FROM_2655 + "seed28_2816_evaluation{}.json"
+FRESH_DRAWS = ("_seed2", "_seed3", "_seed4", "_seed5")
+
+# The READMEs' pairings: A, B and what they say of them (trials standing only with A / only with B, the McNemar p
+# as they round it, trials ending the same way, each file's success %). GPU files are MuJoCo Warp on an H200.
+PUBLISHED_PAIRINGS = {
+    "2166 against 1900, C": ("iteration_1900/evaluation_mujoco.json", "iteration_2166/evaluation_mujoco.json",
+                             dict(only=(3, 14), p="0.013")),
+    "2166, Warp (CPU) and C": ("iteration_2166/evaluation.json", "iteration_2166/evaluation_mujoco.json",
+                               dict(same=395, success=(98.5, 98.75))),
+    "2443, C and Warp (CPU)": (FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json",
+                               FROM_2166 + "beta_min_0.7_2443_evaluation.json", dict(only=(2, 0), same=397)),
+    "2664 against 2443, C": (FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json", C_2664.format(""),
+                             dict(only=(3, 7), p="0.34")),
+    "2664, C and Warp (CPU)": (C_2664.format(""), "iteration_2664/evaluation_warp_cpu.json",
+                               dict(only=(2, 1), same=397, success=(98.75, 98.5))),
+    "2664, C and GPU": (C_2664.format(""), GPU_2664.format(""), dict(only=(2, 4), same=394, success=(98.75, 99.25))),
+    "2655 against 2664, C": (C_2655.format(""), C_2664.format(""), dict(only=(5, 0), p="0.062")),
+    "2655 against 2664, GPU": (GPU_2655.format(""), GPU_2664.format(""), dict(only=(3, 6), p="0.51")),
+    "2655, C and Warp (CPU)": (C_2655.format(""), "evaluation_warp_cpu.json", dict(same=400, success=(100.0, 100.0))),
+    "2655, C and GPU": (C_2655.format(""), GPU_2655.format(""),
+                        dict(only=(6, 0), p="0.031", same=394, success=(100.0, 98.5))),
+    "2677 against 2655, C": (C_2655.format(""), FROM_2166 + "pose_4.0_seed26_2677_evaluation_mujoco.json",
+                             dict(only=(8, 0))),
+    "2690 against 2655, C": (C_2655.format(""), FROM_2166 + "pose_2.0_seed25_2690_evaluation_mujoco.json",
+                             dict(only=(11, 0))),
+    "2813 against 2655, C seed2": (C_2655.format("_seed2"), FROM_2655 + "seed27_2813_evaluation_mujoco_seed2.json",
+                                   dict(only=(22, 6), p="0.004")),
+    "2816 against 2655, C": (C_2655.format(""), C_2816.format(""), dict(same=400)),
+    "2816 against 2655, GPU": (GPU_2655.format(""), GPU_2816.format(""),
+                               dict(only=(1, 6), p="0.125", success=(98.5, 99.75))),
+    "2816, C and GPU": (C_2816.format(""), GPU_2816.format(""), dict(only=(1, 0), same=399, success=(100.0, 99.75))),
+}
+for draw, only, success, p in (("_seed2", (5, 8), (97.75, 98.5), "0.58"), ("_seed3", (1, 5), (98.5, 99.5), "0.22"),
+                               ("_seed4", (7, 5), (98.75, 98.25), "0.77"), ("_seed5", (3, 3), (98.75, 98.75), "1.0")):
+    PUBLISHED_PAIRINGS[f"2655 against 2664, C{draw}"] = (C_2655.format(draw), C_2664.format(draw),
+                                                         dict(only=only, success=success, p=p))
+for backend, c_or_gpu_2655, c_or_gpu_2816, per_draw in (
+        ("C", C_2655, C_2816, (((3, 6), (97.75, 98.5)), ((4, 6), (98.5, 99.0)), ((5, 5), (98.75, 98.75)),
+                               ((2, 3), (98.75, 99.0)))),
+        ("GPU", GPU_2655, GPU_2816, (((7, 3), (99.25, 98.25)), ((1, 6), (98.5, 99.75)), ((3, 7), (98.25, 99.25)),
+                                     ((6, 3), (98.75, 98.0))))):
+    for draw, (only, success) in zip(FRESH_DRAWS, per_draw):
+        PUBLISHED_PAIRINGS[f"2816 against 2655, {backend}{draw}"] = (c_or_gpu_2655.format(draw),
+                                                                    c_or_gpu_2816.format(draw),
+                                                                    dict(only=only, success=success))
+
+
+@pytest.mark.parametrize("a, b, said", PUBLISHED_PAIRINGS.values(), ids=PUBLISHED_PAIRINGS)
+def test_each_published_pairing_follows_from_its_files(a, b, said):
+    paired = compare(_shipped(a), _shipped(b))
+    if "only" in said:
+        assert (paired.only_a, paired.only_b) == said["only"]
+    if "p" in said:
+        assert round(paired.mcnemar_p, len(said["p"]) - 2) == float(said["p"])
+    if "same" in said:
+        assert paired.same_outcome == said["same"]
+    if "success" in said:
+        assert paired.success_pct == said["success"]
+
+
+@pytest.mark.parametrize("a, b, only, p, same", [
+    (C_2655, C_2664, (16, 21), "0.51", None),
+    (C_2655, C_2816, (14, 20), "0.39", None),
+    (GPU_2655, GPU_2816, (17, 19), "0.87", None),
+    (C_2655, GPU_2655, (16, 20), "0.62", 1564),
+], ids=["2655 against 2664, C", "2655 against 2816, C", "2655 against 2816, GPU", "2655, C and GPU"])
+def test_the_published_pairings_pooled_over_the_four_fresh_draws(a, b, only, p, same):
+    pooled = [compare(_shipped(a.format(draw)), _shipped(b.format(draw))) for draw in FRESH_DRAWS]
+    assert (sum(c.only_a for c in pooled), sum(c.only_b for c in pooled)) == only
+    assert round(mcnemar_exact_p(*only), 2) == float(p)
+    if same is not None:
+        assert sum(c.same_outcome for c in pooled) == same
+
+
+def test_the_published_causes_of_the_trials_2443_and_2664_lose_follow_from_their_files():
+    """2443's C file carries the per-trial failure causes, ragged columns included."""
+    paired = compare(_shipped(FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json"), _shipped(C_2664.format("")))
+    assert paired.discordant_causes["only_b"]["unbalanced_final_second"] == 4
+    assert paired.discordant_causes["only_a"]["fell_before_gate"] == 3
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):
