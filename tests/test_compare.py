@@ -260,6 +260,17 @@ def test_the_published_pairings_pooled_over_the_four_fresh_draws(a, b, only, p, 
         assert sum(c.same_outcome for c in pooled) == same
 
 
+def test_over_every_draw_in_both_simulators_2816_and_2655_are_one_policy_by_success():
+    """The READMEs: over all 4000 trials of each, 2816 stands in 3961 and 2655 in 3948, paired 45 to 32 (p 0.17)."""
+    pooled = [compare(_shipped(a.format(draw)), _shipped(b.format(draw)))
+              for a, b in ((C_2655, C_2816), (GPU_2655, GPU_2816)) for draw in ("", *FRESH_DRAWS)]
+    assert sum(c.num_trials for c in pooled) == 4000
+    stands = (sum(c.both_stand + c.only_a for c in pooled), sum(c.both_stand + c.only_b for c in pooled))
+    assert stands == (3948, 3961)
+    only = (sum(c.only_a for c in pooled), sum(c.only_b for c in pooled))
+    assert only == (32, 45) and round(mcnemar_exact_p(*only), 2) == 0.17
+
+
 def test_the_published_causes_of_the_trials_2443_and_2664_lose_follow_from_their_files():
     """2443's C file carries the per-trial failure causes, ragged columns included."""
     paired = compare(_shipped(FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json"), _shipped(C_2664.format("")))
