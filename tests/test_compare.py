@@ -6,7 +6,6 @@ import functools
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from sts_gym.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
@@ -182,6 +181,12 @@ def _shipped(relative: str) -> dict:
     return load_evaluation(RELEASE / relative)
 
 
+@functools.cache
+def _paired(a: str, b: str):
+    """Two shipped evaluations paired, once per pair however many tests read it."""
+    return compare(_shipped(a), _shipped(b))
+
+
 FROM_2166, FROM_2655 = "cpu_chunks_from_2166/", "cpu_chunks_from_2655/"
 C_2655, GPU_2655 = "evaluation_mujoco{}.json", "evaluation{}.json"
 C_2664, GPU_2664 = "iteration_2664/evaluation_mujoco{}.json", "iteration_2664/evaluation{}.json"
@@ -218,24 +223,29 @@ PUBLISHED_PAIRINGS = {
                                dict(only=(1, 6), p="0.125", success=(98.5, 99.75))),
     "2816, C and GPU": (C_2816.format(""), GPU_2816.format(""), dict(only=(1, 0), same=399, success=(100.0, 99.75))),
 }
-for draw, only, success, p in (("_seed2", (5, 8), (97.75, 98.5), "0.58"), ("_seed3", (1, 5), (98.5, 99.5), "0.22"),
-                               ("_seed4", (7, 5), (98.75, 98.25), "0.77"), ("_seed5", (3, 3), (98.75, 98.75), "1.0")):
-    PUBLISHED_PAIRINGS[f"2655 against 2664, C{draw}"] = (C_2655.format(draw), C_2664.format(draw),
-                                                         dict(only=only, success=success, p=p))
-for backend, c_or_gpu_2655, c_or_gpu_2816, per_draw in (
-        ("C", C_2655, C_2816, (((3, 6), (97.75, 98.5)), ((4, 6), (98.5, 99.0)), ((5, 5), (98.75, 98.75)),
-                               ((2, 3), (98.75, 99.0)))),
-        ("GPU", GPU_2655, GPU_2816, (((7, 3), (99.25, 98.25)), ((1, 6), (98.5, 99.75)), ((3, 7), (98.25, 99.25)),
-                                     ((6, 3), (98.75, 98.0))))):
-    for draw, (only, success) in zip(FRESH_DRAWS, per_draw):
-        PUBLISHED_PAIRINGS[f"2816 against 2655, {backend}{draw}"] = (c_or_gpu_2655.format(draw),
-                                                                    c_or_gpu_2816.format(draw),
-                                                                    dict(only=only, success=success))
+# The same on each fresh draw: label, A and B as templates, what is said of each draw in FRESH_DRAWS' order.
+FRESH_DRAW_PAIRINGS = (
+    ("2655 against 2664, C", C_2655, C_2664, (dict(only=(5, 8), success=(97.75, 98.5), p="0.58"),
+                                               dict(only=(1, 5), success=(98.5, 99.5), p="0.22"),
+                                               dict(only=(7, 5), success=(98.75, 98.25), p="0.77"),
+                                               dict(only=(3, 3), success=(98.75, 98.75), p="1.0"))),
+    ("2816 against 2655, C", C_2655, C_2816, (dict(only=(3, 6), success=(97.75, 98.5)),
+                                               dict(only=(4, 6), success=(98.5, 99.0)),
+                                               dict(only=(5, 5), success=(98.75, 98.75)),
+                                               dict(only=(2, 3), success=(98.75, 99.0)))),
+    ("2816 against 2655, GPU", GPU_2655, GPU_2816, (dict(only=(7, 3), success=(99.25, 98.25)),
+                                                     dict(only=(1, 6), success=(98.5, 99.75)),
+                                                     dict(only=(3, 7), success=(98.25, 99.25)),
+                                                     dict(only=(6, 3), success=(98.75, 98.0)))),
+)
+for label, a, b, per_draw in FRESH_DRAW_PAIRINGS:
+    for draw, said in zip(FRESH_DRAWS, per_draw, strict=True):
+        PUBLISHED_PAIRINGS[f"{label}{draw}"] = (a.format(draw), b.format(draw), said)
 
 
 @pytest.mark.parametrize("a, b, said", PUBLISHED_PAIRINGS.values(), ids=PUBLISHED_PAIRINGS)
 def test_each_published_pairing_follows_from_its_files(a, b, said):
-    paired = compare(_shipped(a), _shipped(b))
+    paired = _paired(a, b)
     if "only" in said:
         assert (paired.only_a, paired.only_b) == said["only"]
     if "p" in said:
@@ -253,7 +263,7 @@ def test_each_published_pairing_follows_from_its_files(a, b, said):
     (C_2655, GPU_2655, (16, 20), "0.62", 1564),
 ], ids=["2655 against 2664, C", "2655 against 2816, C", "2655 against 2816, GPU", "2655, C and GPU"])
 def test_the_published_pairings_pooled_over_the_four_fresh_draws(a, b, only, p, same):
-    pooled = [compare(_shipped(a.format(draw)), _shipped(b.format(draw))) for draw in FRESH_DRAWS]
+    pooled = [_paired(a.format(draw), b.format(draw)) for draw in FRESH_DRAWS]
     assert (sum(c.only_a for c in pooled), sum(c.only_b for c in pooled)) == only
     assert round(mcnemar_exact_p(*only), 2) == float(p)
     if same is not None:
@@ -262,7 +272,7 @@ def test_the_published_pairings_pooled_over_the_four_fresh_draws(a, b, only, p, 
 
 def test_over_every_draw_in_both_simulators_2816_and_2655_are_one_policy_by_success():
     """The READMEs: over all 4000 trials of each, 2816 stands in 3961 and 2655 in 3948, paired 45 to 32 (p 0.17)."""
-    pooled = [compare(_shipped(a.format(draw)), _shipped(b.format(draw)))
+    pooled = [_paired(a.format(draw), b.format(draw))
               for a, b in ((C_2655, C_2816), (GPU_2655, GPU_2816)) for draw in ("", *FRESH_DRAWS)]
     assert sum(c.num_trials for c in pooled) == 4000
     stands = (sum(c.both_stand + c.only_a for c in pooled), sum(c.both_stand + c.only_b for c in pooled))
@@ -273,7 +283,7 @@ def test_over_every_draw_in_both_simulators_2816_and_2655_are_one_policy_by_succ
 
 def test_the_published_causes_of_the_trials_2443_and_2664_lose_follow_from_their_files():
     """2443's C file carries the per-trial failure causes, ragged columns included."""
-    paired = compare(_shipped(FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json"), _shipped(C_2664.format("")))
+    paired = _paired(FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json", C_2664.format(""))
     assert paired.discordant_causes["only_b"]["unbalanced_final_second"] == 4
     assert paired.discordant_causes["only_a"]["fell_before_gate"] == 3
 
