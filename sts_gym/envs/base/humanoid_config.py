@@ -137,7 +137,7 @@ class HumanoidCfgPPO(BaseConfig):
     obs_groups = {"actor": ["policy"], "critic": ["critic"]}
 
     class algorithm:
-        class_name = "PPO"
+        class_name = "sts_gym.utils.ppo:DiagnosedPPO"  # rsl-rl's PPO, also logging Loss/kl and Loss/clip_fraction
         num_learning_epochs = 5
         num_mini_batches = 4
         clip_param = 0.2
