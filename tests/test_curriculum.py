@@ -464,16 +464,99 @@ def test_gate_success_rate_is_since_the_last_log():
 @pytest.mark.parametrize("mode", ["per_env", "global"])
 def test_step_path_does_not_sync(mode):
     n = 40
-    cur = _cur(num_envs=n, window=5, mode=mode)
+    cur = _cur(num_envs=n, window=5, mode=mode, final_condition_share=0.3)
     g = torch.Generator().manual_seed(0)
     with forbid_host_sync():
         for _ in range(60):
             cur.record_head_height(1.25 + 0.1 * torch.rand(n, generator=g))
             done = torch.rand(n, generator=g) < 0.1
-            cur.update(done, torch.rand(n, generator=g) < 0.9)
+            cur.count_final_condition_steps()
+            cur.update(done, torch.rand(n, generator=g) < 0.9, passed=torch.rand(n, generator=g) < 0.05)
+            cur.begin_episodes(done, generator=g)
             cur.reset_envs(done)
             cur.sample_lanes(n, generator=g)
             cur.unlocked_lanes()
             cur.log_dict()
             cur.episode_final_mean()
     assert int(cur.level.max()) > 0
+
+
+# ---- probes of the final condition
+def _probe_cur(n=4, share=1.0, **kw):
+    return _cur(n, beta_step=0.04, final_steps=1, final_condition_share=share, **kw)
+
+
+def _begin(cur, mask=None, generator=None):
+    cur.begin_episodes(torch.ones(cur.num_envs, dtype=torch.bool) if mask is None else torch.as_tensor(mask),
+                       generator=generator)
+
+
+def test_a_probe_runs_at_the_final_condition_once_its_env_has_passed_the_gate():
+    cur = _probe_cur()
+    top = cur.top_level
+    _finish(cur, [True, True, False, False])
+    _begin(cur)
+    assert _levels(cur) == [1, 1, 0, 0] and cur.probe.tolist() == [True, True, False, False]
+    assert cur.final_condition.tolist() == [True, True, False, False]
+    assert cur.f_max.tolist() == [float(cur.f_of_level[top])] * 2 + [200.0] * 2
+    torch.testing.assert_close(cur.beta_max, cur.beta_of_level[[top, top, 0, 0]])
+    assert _lanes(cur, 0) == cur.lanes_of_level[top].nonzero().flatten().tolist() and _lanes(cur, 2) == [0]
+    _finish(cur, [True, False, True, False])  # a pass on a probe goes to the top; a failure there moves nothing
+    assert _levels(cur) == [top, 1, 1, 0]
+    _begin(cur)
+    assert cur.probe.tolist() == [False, True, True, False]  # no probe at the top, none before a first pass
+
+
+def test_probes_are_drawn_for_the_reset_envs_at_their_share():
+    cur = _probe_cur(n=4000, share=0.25)
+    _finish(cur, [True] * 4000)
+    g = torch.Generator().manual_seed(3)
+    _begin(cur, generator=g)
+    assert float(cur.probe.float().mean()) == pytest.approx(0.25, abs=0.03)
+    before = cur.probe.clone()
+    _begin(cur, [False] * 4000, generator=g)  # envs not being reset keep their episode's condition
+    assert torch.equal(cur.probe, before)
+    assert not _probe_cur(n=100, share=0.0).probe.any()
+
+
+def test_final_condition_env_steps_count_the_top_level_and_the_probes():
+    cur = _probe_cur()
+    _finish(cur, [True, False, False, False])
+    _begin(cur)
+    cur.level[3] = cur.top_level
+    cur.count_final_condition_steps()
+    cur.count_final_condition_steps()
+    assert int(cur.final_condition_env_steps) == 4  # envs 0 (a probe) and 3 (the top), two steps each
+    log = cur.log_dict()
+    assert float(log["Curriculum/final_condition_env_steps"]) == 4.0
+    assert float(log["Curriculum/final_condition_fraction"]) == 0.5 and float(log["Curriculum/probe_fraction"]) == 0.25
+    state = cur.state_dict()
+    other = _probe_cur()
+    other.load_state_dict(json.loads(json.dumps(state)))
+    assert int(other.final_condition_env_steps) == 4 and not other.probe.any()
+    assert torch.equal(other.passed_once, other.level > 0) and int(other.passed_once.sum()) == 2  # above level 0
+
+
+def test_an_episode_ended_on_an_early_pass_counts_as_a_success():
+    cur = _cur(2, final_steps=3)
+    cur.record_head_height(_heights([True, True]))
+    assert not cur.gate_passed().any()  # the gate needs a full window
+    for _ in range(2):
+        cur.record_head_height(_heights([True, False]))
+    assert cur.gate_passed().tolist() == [True, False]
+    assert cur.gate_passed(torch.tensor([False, True])).tolist() == [False, False]
+    cur.record_head_height(_heights([False, False]))  # the step the episode ends on may dip below the gate
+    cur.update(torch.tensor([True, True]), passed=torch.tensor([True, False]))
+    assert _levels(cur) == [1, 0]
+
+
+def test_global_gate_leaves_probe_episodes_out_of_its_window():
+    cur = _probe_cur(n=4, mode="global", window=4)
+    cur.probe.copy_(torch.tensor([True, True, False, False]))
+    _finish(cur, [True] * 4)
+    assert int(cur.window_count) == 2 and _levels(cur) == [0] * 4
+
+
+def test_final_condition_share_must_be_a_fraction():
+    with pytest.raises(ValueError, match="final_condition_share"):
+        _cur(2, final_condition_share=1.5)

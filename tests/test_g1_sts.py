@@ -280,7 +280,7 @@ def test_assist_force_is_applied_to_the_pelvis(env):
     env.set_evaluation_mode()
     env.step(torch.zeros(N, 29))
     assert (env.sim.xfrc_applied[:, env.root_body, 2] == 0).all()
-    torch.testing.assert_close(env.beta_max, torch.full((N,), 0.7))  # the final curriculum level's
+    torch.testing.assert_close(env.beta_max, torch.full((N,), 0.6))  # the final curriculum level's
     env.evaluation = False
     env.curriculum.unfreeze()
     assert (env.curriculum.f_max == 200.0).all()
@@ -306,7 +306,7 @@ def test_assist_ramps_out_once_standing_is_reached(env):
 
 def test_the_gate_counts_only_episodes_that_end_unassisted(env, monkeypatch):
     seen = []
-    monkeypatch.setattr(env.curriculum, "update", lambda done, certified=None: seen.append(certified.clone()))
+    monkeypatch.setattr(env.curriculum, "update", lambda done, certified=None, **_: seen.append(certified.clone()))
     env.assist_scale = torch.tensor([0.0, 0.5, 1.0, 0.0])
     env.update_curriculum()
     assert seen[0].tolist() == [True, False, False, True]
@@ -435,3 +435,42 @@ def test_randomised_episode_progress_stays_inside_each_episode_and_moves_no_leve
     for _ in range(4):  # the next, whole episodes do count: seated out, one level down
         env.step(torch.zeros(8, 29))
     assert (env.curriculum.level == 2).all()
+
+
+@pytest.mark.parametrize("end_on_pass", [True, False])
+def test_a_climbing_episode_ends_as_a_time_out_once_the_gate_holds(end_on_pass):
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.curriculum.end_climbing_episode_on_pass = end_on_pass
+    cfg.curriculum.final_condition_share = 0.0
+    env = make_env(cfg, n=3)
+    cur, top = env.curriculum, env.curriculum.top_level
+    cur.level.copy_(torch.tensor([2, top, 2]))
+    env.reset_idx(torch.ones(3, dtype=torch.bool))
+    set_state(env, standing_qpos(env))
+    env.assist_scale = torch.tensor([0.0, 0.0, 0.5])  # env 2 still has assist acting: not a certified pass
+    for _ in range(cur.final_steps):
+        cur.record_head_height(env.head_height)
+    env.episode_length_buf.fill_(100)
+    env.check_termination()
+    assert not env.terminated_buf.any()
+    assert env.time_out_buf.tolist() == [end_on_pass, False, False]  # the final level runs its whole episode
+    env.update_curriculum()
+    assert cur.level.tolist() == [3 if end_on_pass else 2, top, 2]
+
+
+def test_a_probe_of_the_final_condition_runs_its_whole_episode_without_assist():
+    cfg = task_registry.get_cfgs("g1_sts")[0]
+    cfg.curriculum.final_condition_share = 1.0
+    env = make_env(cfg, n=2)
+    cur = env.curriculum
+    cur.level.fill_(3)
+    cur.passed_once.copy_(torch.tensor([True, False]))  # only an env that has passed the gate probes
+    done = torch.ones(2, dtype=torch.bool)
+    cur.begin_episodes(done)
+    env.reset_idx(done)
+    assert cur.probe.tolist() == [True, False]
+    assert env.episode_limit.tolist() == [env.max_episode_length, env.climbing_episode_steps]
+    env.step(torch.zeros(2, 29))
+    force = env.sim.xfrc_applied[:, env.root_body, 2]
+    assert float(force[0]) == 0.0 and float(force[1]) == pytest.approx(float(cur.f_of_level[3]))
+    torch.testing.assert_close(env.beta_max, torch.stack((cur.beta_of_level[cur.top_level], cur.beta_of_level[3])))

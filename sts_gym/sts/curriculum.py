@@ -7,6 +7,12 @@ k beta_step, beta_min), and the chairs of Table 1's row for F(k). Two ways to mo
   that passes the gate moves its env one level up, a fall or a finish below the gate one level down. The decision
   rests on every finished episode, so its sample grows with the population, and it goes back by itself when
   success collapses.
+
+  With ``final_condition_share`` > 0, an env below the top level that has passed the gate once runs that share of
+  its episodes at the final condition (the top level's assist, action bound and chairs, the full episode): a
+  pass there moves it straight to the top level, a failure moves nothing. The climb then stops growing with the
+  number of levels once the policy can do the final task, and the final condition is trained from the first pass
+  on, not only after every level has been climbed.
 - ``mode = "global"``: the paper's gate, one level for all envs. The window of finished episodes grows with the
   population (``max(window, global_window_per_env * num_envs)``), only episodes begun at the current level count,
   a pass rate >= ``pass_fraction`` moves one level up and a rate <= ``fall_back_fraction`` one level down.
@@ -14,9 +20,11 @@ k beta_step, beta_min), and the chairs of Table 1's row for F(k). Two ways to mo
 Per-step call order in the env (all on the device, no host sync)::
 
     cur.record_head_height(head_h)          # every step, after physics
+    cur.count_final_condition_steps()      # every training step, before the episodes end
     cur.update(done, certified)             # once termination / time-out flags are known
+    cur.begin_episodes(reset)               # the condition of the next episode of the envs being reset
     cur.reset_envs(done)                    # when the done envs are reset
-    lanes = cur.sample_lanes(num_envs)      # chairs for the reset envs, from each env's level
+    lanes = cur.sample_lanes(num_envs)      # chairs for the reset envs, from each env's level (or the top's)
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ _DEFAULTS: dict[str, Any] = dict(
     lane_table=DEFAULT_LANE_TABLE,
     num_lanes=8,
     schedule=True,
+    final_condition_share=0.0,
 )
 
 
@@ -108,6 +117,9 @@ class AssistCurriculum:
         self.final_steps = int(p["final_steps"])
         self.num_lanes = int(p["num_lanes"])
         self.schedule = bool(p["schedule"])
+        self.final_condition_share = float(p["final_condition_share"])
+        if not 0.0 <= self.final_condition_share <= 1.0:
+            raise ValueError(f"final_condition_share must be in [0, 1], got {self.final_condition_share}")
         self.pass_fraction = float(p["pass_fraction"])
         self.fall_back_fraction = float(p["fall_back_fraction"])
         self.window = max(int(p["window"]), math.ceil(float(p["global_window_per_env"]) * self.num_envs))
@@ -129,6 +141,10 @@ class AssistCurriculum:
         self.lanes_of_level = self._lane_masks(self.f_of_level.cpu()).to(dev)  # (levels, lanes) bool
 
         self.level = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+        # Whether each env's current episode runs at the final condition although its level is below the top.
+        self.probe = torch.zeros(self.num_envs, dtype=torch.bool, device=dev)
+        self.passed_once = torch.zeros(self.num_envs, dtype=torch.bool, device=dev)
+        self.final_condition_env_steps = torch.zeros((), dtype=torch.long, device=dev)
         self.f_max = torch.zeros(self.num_envs, device=dev)
         self.beta_max = torch.zeros(self.num_envs, device=dev)
         self.frozen = False
@@ -166,11 +182,22 @@ class AssistCurriculum:
         row = torch.where(above.any(dim=1), above.int().argmax(dim=1), torch.tensor(len(self.lane_table) - 1))
         return rows[row]
 
+    @property
+    def condition_level(self) -> Tensor:
+        """(N,) the level whose assist, action bound and chairs each env's current episode runs at."""
+        return torch.where(self.probe, self.top_level, self.level)
+
+    @property
+    def final_condition(self) -> Tensor:
+        """(N,) bool: the current episode runs at the final condition (the top level, or a probe of it)."""
+        return self.probe | (self.level == self.top_level)
+
     def _refresh_level_values(self) -> None:
         if self.frozen:
             return
-        self.f_max.copy_(self.f_of_level[self.level])
-        self.beta_max.copy_(self.beta_of_level[self.level])
+        at = self.condition_level
+        self.f_max.copy_(self.f_of_level[at])
+        self.beta_max.copy_(self.beta_of_level[at])
 
     # ---- evaluation ----
     def freeze(self, f_max: float = 0.0, beta_max: float | None = None) -> None:
@@ -220,19 +247,49 @@ class AssistCurriculum:
         ok = self.episode_final_mean() > self.gate_height
         return ok if certified is None else ok & certified.bool()
 
-    def update(self, done: Tensor, certified: Tensor | None = None) -> None:
-        """Move levels on the outcomes of the ``done`` (N,) episodes."""
+    def gate_passed(self, certified: Tensor | None = None) -> Tensor:
+        """(N,) the gate already holds over a full window of ``final_steps`` steps (an episode may end on it)."""
+        return (self.head_count >= self.final_steps) & self.episode_success(certified)
+
+    def update(self, done: Tensor, certified: Tensor | None = None, passed: Tensor | None = None) -> None:
+        """Move levels on the outcomes of the ``done`` (N,) episodes; ``passed`` (N,) marks episodes ended on a pass
+        of the gate found before this step's head height was recorded (they count as successes)."""
         self.eval_beta_override = None  # training on: the old checkpoint's beta no longer describes the policy
         d = done.bool().view(-1)
         success = self.episode_success(certified)
+        if passed is not None:
+            success = success | passed.bool()
         self._done_since_log += d.sum()
         self._success_since_log += (d & success).sum()
+        self.passed_once.logical_or_(d & success)
+        probe_done = d & self.probe
         if self.mode == "per_env":
             step = (d & success).long() - (d & ~success).long()
-            self.level.copy_((self.level + step).clamp(0, self.top_level))
+            stepped = (self.level + step).clamp(0, self.top_level)
+            # A probe of the final condition: a pass moves the env to the top level, a failure moves nothing.
+            on_probe = torch.where(success, torch.full_like(self.level, self.top_level), self.level)
+            self.level.copy_(torch.where(probe_done, on_probe, stepped))
         else:
-            self._update_global(d & (self.episode_start_level == self.level), success)
+            # One level for all: a probe's outcome says nothing about the current level's window.
+            self._update_global(d & ~self.probe & (self.episode_start_level == self.level), success)
         self._refresh_level_values()
+
+    def begin_episodes(self, mask: Tensor, generator: torch.Generator | None = None) -> None:
+        """Choose the condition of the next episode of the envs in ``mask`` (N,) bool: a probe of the final
+        condition with probability ``final_condition_share`` for an env below the top that has passed the gate
+        once, else its own level. Call it after :meth:`update`, before the lanes are sampled."""
+        m = mask.bool().view(-1)
+        if self.final_condition_share > 0.0:
+            draw = torch.rand(self.num_envs, generator=generator, device=self.device) < self.final_condition_share
+            new_probe = draw & self.passed_once & (self.level < self.top_level)
+        else:
+            new_probe = torch.zeros_like(self.probe)
+        self.probe.copy_(torch.where(m, new_probe, self.probe))
+        self._refresh_level_values()
+
+    def count_final_condition_steps(self) -> None:
+        """Add one env step for every env whose episode runs at the final condition now (training only)."""
+        self.final_condition_env_steps.add_(self.final_condition.sum())
 
     def _update_global(self, d: Tensor, success: Tensor) -> None:
         """The paper's gate over a window of fresh episodes, able to fall back; one level for every env."""
@@ -262,8 +319,8 @@ class AssistCurriculum:
 
     # ---- lanes ----
     def unlocked_lanes(self) -> Tensor:
-        """(N, num_lanes) bool: the chairs of each env's level."""
-        return self.lanes_of_level[self.level]
+        """(N, num_lanes) bool: the chairs of each env's level (the top level's for a probe)."""
+        return self.lanes_of_level[self.condition_level]
 
     def sample_lanes(self, n: int, generator: torch.Generator | None = None) -> Tensor:
         """(n,) long: a uniform pick among each env's unlocked lanes (n = num_envs)."""
@@ -288,6 +345,7 @@ class AssistCurriculum:
             "num_passes": int(self.num_passes.item()),
             "pass_rate": float(self.pass_rate.item()),
             "eval_beta_max": self.eval_beta_max(),
+            "final_condition_env_steps": int(self.final_condition_env_steps.item()),
         }
 
     def load_state_dict(self, d: Mapping[str, Any]) -> None:
@@ -316,6 +374,10 @@ class AssistCurriculum:
             self.pass_rate.fill_(float(d.get("pass_rate", 0.0)))
         self.num_passes.fill_(int(d.get("num_passes", 0)))
         self.episode_start_level.copy_(self.level)
+        # Which envs had passed the gate is not kept per env (levels are a histogram): those above level 0 have.
+        self.passed_once.copy_(self.level > 0)
+        self.probe.zero_()
+        self.final_condition_env_steps.fill_(int(d.get("final_condition_env_steps", 0)))
         self._refresh_level_values()
         self._keep_trained_beta(d)
 
@@ -361,6 +423,10 @@ class AssistCurriculum:
             "Curriculum/top_level_fraction": hist[self.top_level].clone(),
             "Curriculum/highest_lane_mean": highest.float().mean(),
             "Curriculum/gate_success_rate": self._success_since_log / self._done_since_log.clamp_min(1.0),
+            "Curriculum/final_condition_fraction": self.final_condition.float().mean(),
+            "Curriculum/final_condition_env_steps": self.final_condition_env_steps.float(),
+            "Curriculum/probe_fraction": self.probe.float().mean(),
+            "Curriculum/passed_once_fraction": self.passed_once.float().mean(),
         }
         for k in range(self.num_levels):
             out[f"Curriculum_levels/level_{k:02d}"] = hist[k].clone()

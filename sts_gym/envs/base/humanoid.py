@@ -322,6 +322,9 @@ class Humanoid(BaseTask):
         if task_failed is not None:
             self.terminated_buf = self.terminated_buf | task_failed
         self.time_out_buf = (self.episode_length_buf >= self.episode_limit) & ~self.nonfinite_buf
+        task_ended = self.task_time_outs()
+        if task_ended is not None:
+            self.time_out_buf = self.time_out_buf | (task_ended & ~self.terminated_buf)
         self.reset_buf = self.terminated_buf | self.time_out_buf
 
     def _terminate_com_height_below(self, z: float) -> torch.Tensor:
@@ -335,6 +338,11 @@ class Humanoid(BaseTask):
 
     def task_terminations(self) -> torch.Tensor | None:
         """Hook: (N,) bool, the task's own failures this step (ended without bootstrapping); None = none."""
+        return None
+
+    def task_time_outs(self) -> torch.Tensor | None:
+        """Hook: (N,) bool, episodes the task ends this step as time-outs (bootstrapped, like the episode limit),
+        read after the terminations; None = none."""
         return None
 
     def finite_world_mean(self, x: torch.Tensor) -> torch.Tensor:

@@ -80,6 +80,8 @@ class G1Sts(Humanoid):
         timeout = self.cfg.termination.seated_timeout_s
         self.seated_timeout_steps = None if timeout is None else int(round(timeout / dt))
         self.seated_timeout_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.end_on_pass = bool(self.cfg.curriculum.end_climbing_episode_on_pass)
+        self.passed_early_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self._seated_timeouts_since_log = torch.zeros((), device=dev)
         below_top = self.cfg.curriculum.episode_length_below_top_s
         self.climbing_episode_steps = min(
@@ -164,8 +166,8 @@ class G1Sts(Humanoid):
         self.sim.set_static_geom_pos(self.seat_geom, seat_pos)
         self.curriculum.reset_envs(mask)
         if not self.evaluation:
-            at_top = self.curriculum.level == self.curriculum.top_level
-            limit = torch.where(at_top, self.max_episode_length, self.climbing_episode_steps)
+            final = self.curriculum.final_condition
+            limit = torch.where(final, self.max_episode_length, self.climbing_episode_steps)
             self.episode_limit.copy_(torch.where(mask, limit, self.episode_limit))
         self.first_standing_step.masked_fill_(mask, self._never)
         self.assist_scale.masked_fill_(mask, 1.0)
@@ -242,12 +244,28 @@ class G1Sts(Humanoid):
         self._seated_timeouts_since_log += self.seated_timeout_buf.sum()
         return self.seated_timeout_buf
 
+    def gate_certified(self) -> torch.Tensor | None:
+        """(N,) whether an episode ending now may pass the gate: no assist acting (with the ramp-out); None: any."""
+        return (self.assist_scale == 0.0) if self.gate_needs_unassisted_end else None
+
+    def task_time_outs(self) -> torch.Tensor | None:
+        """With `curriculum.end_climbing_episode_on_pass`, a training episode below the final condition ends as a
+        time-out once the gate holds (over the steps before this one): the env moves up at once instead of
+        standing out the rest of its episode, so a level costs a rise, not a whole episode."""
+        if not self.end_on_pass or self.evaluation:
+            return None
+        cur = self.curriculum
+        self.passed_early_buf = cur.gate_passed(self.gate_certified()) & ~cur.final_condition & ~self.terminated_buf
+        return self.passed_early_buf
+
     def update_curriculum(self) -> None:
         cur = self.curriculum
         cur.record_head_height(self.head_height)
         if not self.evaluation:  # the protocol runs at the checkpoint's beta_max throughout
+            cur.count_final_condition_steps()
             done = self.reset_buf & ~self.curriculum_holdout
-            cur.update(done, (self.assist_scale == 0.0) if self.gate_needs_unassisted_end else None)
+            cur.update(done, self.gate_certified(), passed=self.passed_early_buf if self.end_on_pass else None)
+            cur.begin_episodes(self.reset_buf)
             self.curriculum_holdout &= ~self.reset_buf
         self.beta_max.copy_(cur.beta_max)
 

@@ -94,10 +94,9 @@ class G1StsCfg(HumanoidCfg):
         # The paper lowers beta by 0.02 per pass (20 passes to 0.6); per env, 0.04 reaches both floors together in
         # 10 passes, so an env needs 10 successful episodes, not 20, to reach the final level.
         beta_step = 0.04
-        # Not the paper's (its released checkpoint stopped at beta_max 0.6). At 0.6 the clip drives the hip pitch at
-        # 0.44 rad/s at most and iteration 2166 (trained at 0.6) rose in 4.2 s; trained on at 0.7, 2443, 2664 and the
-        # release 2655 rise in 3.0-3.2 s (the README's Results).
-        beta_min = 0.7
+        # The paper's final action bound (its released checkpoint stopped at beta_max 0.6), where the protocol's
+        # figures are taken.
+        beta_min = 0.6
         window = 35  # global mode: completed episodes, at least ...
         global_window_per_env = 0.25  # ... this many per env
         pass_fraction = 0.6
@@ -119,6 +118,13 @@ class G1StsCfg(HumanoidCfg):
         # the final level an env runs the paper's 40 s: 12 s everywhere taught no long standing (the first trained
         # policy stood 10-25 s on the taller chairs, then fell; README, Results).
         episode_length_below_top_s: float | None = 12.0
+        # Not the paper's. Below the final condition an episode ends, as a time-out, once the gate holds (the head
+        # above it over the last final_steps, no assist acting): an env then climbs a level per rise, not per episode.
+        end_climbing_episode_on_pass = True
+        # Not the paper's. Once an env has passed the gate, this share of its episodes below the top level runs at the
+        # final condition (no assist, beta_min, every chair, the full episode); a pass there moves it to the top
+        # level. 0: the final condition only at the top level.
+        final_condition_share = 0.25
 
     class rewards(HumanoidCfg.rewards):
         normalize = True  # running return-based reward scaling (the paper trains with reward normalisation)
