@@ -1,5 +1,6 @@
 """A world that goes NaN/inf: training resets it and goes on (finite rewards and observations, a logged count,
-no host sync); evaluate.py and play.py stop with an error naming the world and the step."""
+no host sync); evaluate.py and play.py stop with an error naming the world and the step. The same on both simulator
+backends: MuJoCo C's own auto-reset, which would hide a blown-up world from the env, is off."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from sync_guard import forbid_host_sync
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import NonFiniteStateError, NonFiniteWatch
 from sts_gym.envs.base.rewards import RunningReturnScaler
+from sts_gym.envs.g1.g1_sts import G1Sts
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.cli import get_args
@@ -24,17 +26,26 @@ N = 4
 NAN_WORLD = 1
 
 
-def make_env(n: int = N):
+BACKENDS = ("warp", "mujoco")
+
+
+def make_env(n: int = N, backend: str = "warp"):
     """g1_sts with its reward scaler on, publishing its logs every step."""
     cfg, _ = task_registry.get_cfgs("g1_sts")
     cfg.env.log_interval = 1
+    cfg.sim.backend = backend
     assert cfg.rewards.normalize
     env, _ = task_registry.make_env("g1_sts", args=get_args(["--num_envs", str(n), "--device", "cpu"]), env_cfg=cfg)
     return env
 
 
+@pytest.fixture(scope="module", params=BACKENDS)
+def env(request):
+    return make_env(backend=request.param)
+
+
 @pytest.fixture(scope="module")
-def env():
+def warp_env():
     return make_env()
 
 
@@ -67,15 +78,20 @@ def test_a_nan_action_terminates_and_resets_only_that_world(env):
     assert float(extras["log"]["Diagnostics/nonfinite_resets"]) == 0.0 and torch.isfinite(rew).all()
 
 
-@pytest.mark.parametrize("field, value", [("qpos", math.nan), ("qvel", math.inf), ("qvel", -math.inf)])
+@pytest.mark.parametrize("field, value", [("qpos", math.nan), ("qvel", math.inf), ("qvel", -math.inf),
+                                          ("qvel", 1e12)])
 def test_a_non_finite_joint_state_terminates_and_resets_only_that_world(env, field, value):
+    """A NaN/inf joint state, or speeds that blow the world up (MuJoCo C's auto-reset caught those unseen)."""
     env.reset()
     env.step(torch.zeros(N, 29))
     getattr(env.sim, field)[2, 10] = value
     assert_only_world_was_reset(env, 2, 1, env.step(torch.zeros(N, 29)))
+    _, rew, done, _ = env.step(torch.zeros(N, 29))  # the reset world steps on like the others
+    assert not done.any() and torch.isfinite(rew).all() and torch.isfinite(env.sim.qvel).all()
 
 
-def test_the_step_of_a_nan_world_does_not_sync_with_the_host(env):
+def test_the_step_of_a_nan_world_does_not_sync_with_the_host(warp_env):
+    env = warp_env
     env.reset()
     env.step(torch.zeros(N, 29))
     interval = env.cfg.sim.overflow_check_interval
@@ -136,6 +152,24 @@ def nan_policy(monkeypatch):
     monkeypatch.setattr(StsRunner, "get_inference_policy", lambda self, device=None: _policy_with_a_nan_at(3, 1))
 
 
+@pytest.fixture
+def blow_up(monkeypatch):
+    """The shipped policy, and world 1's joint speeds set to NaN just before the physics of control step 3 (as a
+    simulation that diverges there would leave them)."""
+    if not shipped_checkpoint("g1_sts").is_file():
+        pytest.skip("no shipped policy to load")
+    original = G1Sts.apply_external_forces
+    calls = {}
+
+    def blow_up_at_step_3(self):
+        original(self)
+        calls[id(self)] = calls.get(id(self), -1) + 1
+        if calls[id(self)] == 3:
+            self.sim.qvel[1, 0] = math.nan
+
+    monkeypatch.setattr(G1Sts, "apply_external_forces", blow_up_at_step_3)
+
+
 def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         evaluate_main(["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", "20", "--logdir", str(tmp_path),
@@ -149,5 +183,25 @@ def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy
 def test_play_stops_naming_the_world_and_step(nan_policy, tmp_path):
     args = play_script.parse_args(["--task=g1_sts", "--device", "cpu", "--num_envs", "2", "--seconds", "0.2",
                                    "--no-video", "--out", str(tmp_path)])
+    with pytest.raises(NonFiniteStateError, match=r"^world 1 \(env index\) .* at control step 3 "):
+        play_script.play(args)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_evaluate_stops_at_a_world_whose_simulation_blew_up(blow_up, backend, tmp_path, capsys):
+    """MuJoCo C's auto-reset used to put the world back at its default standing pose: a success at 0.1 s."""
+    with pytest.raises(SystemExit) as e:
+        evaluate_main(["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", "20", "--backend", backend,
+                       "--logdir", str(tmp_path), "--out", str(tmp_path / "eval")])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(
+        "error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
+    assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_play_stops_at_a_world_whose_simulation_blew_up(blow_up, backend, tmp_path):
+    args = play_script.parse_args(["--task=g1_sts", "--device", "cpu", "--num_envs", "2", "--seconds", "0.2",
+                                   "--no-video", "--out", str(tmp_path), "--set", f"sim.backend='{backend}'"])
     with pytest.raises(NonFiniteStateError, match=r"^world 1 \(env index\) .* at control step 3 "):
         play_script.play(args)

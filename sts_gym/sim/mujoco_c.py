@@ -71,6 +71,11 @@ class MujocoCSim(SimBase):
         # against a BVH built at compile time that does not see such a move (contacts with a raised seat would be
         # missed), so it is off; mujoco_warp has no such midphase, so this also matches it.
         base.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+        # MuJoCo's auto-reset would put a world whose state went NaN/inf (or whose speeds passed 1e10) back at the
+        # model's default pose inside mj_step, where the env cannot see it: such a world would go on, unflagged and
+        # rewarded. Off, the bad state reaches the mirrors and the env terminates and counts the world, as it does
+        # with MuJoCo Warp (which has no auto-reset).
+        base.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
         self.models = [copy.deepcopy(base) for _ in range(nworld)]
         self.datas = [mujoco.MjData(m) for m in self.models]
         for m, d in zip(self.models, self.datas):
