@@ -232,4 +232,5 @@ class G1StsCfgPPO(HumanoidCfgPPO):
 
     class runner(HumanoidCfgPPO.runner):
         experiment_name = "g1_sts"
-        max_iterations = 3000
+        # 500 x 24 steps x 4096 envs = 49.2M env steps: the from-scratch budget (at most 50M) the recipe is held to.
+        max_iterations = 500
