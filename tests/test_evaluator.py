@@ -28,6 +28,7 @@ from sts_gym.sts.poses.generator import save_library
 from sts_gym.sts.poses.library import read_library_file
 from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.cli import get_args
+from sts_gym.utils.run_folders import get_load_path
 from sts_gym.utils.seeding import MAX_SEED
 from sts_gym.utils.task_registry import task_registry
 
@@ -134,7 +135,7 @@ def test_beta_max_runs_the_same_trials_at_another_bound_beside_the_protocols_fil
     beta = 0.35
     data = evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(out),
                           "--beta-max", str(beta)])
-    assert Path(data["files"]["json"]).name == "evaluation_beta_0.35.json"
+    assert Path(data["files"]["json"]).name == "evaluation_model_1_beta_0.35_seed5_lanes2_resets1_steps30.json"
     assert Path(protocol_run["files"]["json"]).read_bytes() == before
     assert protocol_run["protocol"]["beta_max_from"] == "checkpoint"
     assert protocol_run["protocol"]["beta_max"] != pytest.approx(beta)
@@ -143,6 +144,47 @@ def test_beta_max_runs_the_same_trials_at_another_bound_beside_the_protocols_fil
     assert data["trials"]["pose_index"] == protocol_run["trials"]["pose_index"]
     assert data["trials"]["dof_jitter"] != protocol_run["trials"]["dof_jitter"]  # the bound scales every step
     assert "| Full at beta_max 0.35 |" in data["table_markdown"]
+
+
+def test_evaluations_of_two_checkpoints_of_a_run_keep_both_files(logdir, capsys):
+    """The files' names carry the checkpoint and the flags off the protocol (both used to be evaluation.json)."""
+    small = ["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "3", "--logdir", str(logdir),
+             "--load_run", "-1"]
+    first = evaluate_main([*small, "--checkpoint", "1"])
+    second = evaluate_main([*small, "--checkpoint", "0", "--seed", "4"])
+    assert Path(first["files"]["json"]).name == "evaluation_model_1_lanes1_resets1_steps3.json"
+    assert Path(second["files"]["json"]).name == "evaluation_model_0_seed4_lanes1_resets1_steps3.json"
+    assert Path(first["files"]["json"]).parent == Path(second["files"]["json"]).parent
+    assert json.loads(Path(first["files"]["json"]).read_text())["checkpoint_iteration"] == 1
+    assert json.loads(Path(second["files"]["json"]).read_text())["checkpoint_iteration"] == 0
+    again = evaluate_main([*small, "--checkpoint", "1"])  # the same evaluation again replaces its own file
+    assert again["files"] == first["files"] and again["trials"] == first["trials"]
+
+
+def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(logdir, tmp_path, capsys,
+                                                                               monkeypatch):
+    """Two runs' model_1.pt evaluated into one --out (or other --set overrides): the file there is kept."""
+    from sts_gym.scripts import evaluate as evaluate_script
+
+    run = Path(get_load_path(str(logdir / "g1_sts"))).parent
+    other = tmp_path / "logs" / "g1_sts" / "other_run"
+    other.mkdir(parents=True)
+    (other / "model_1.pt").write_bytes((run / "model_0.pt").read_bytes())  # another policy, the same file name
+    out = tmp_path / "eval"
+    small = ["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "3", "--out", str(out)]
+    kept = evaluate_main([*small, "--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1"])
+    before = Path(kept["files"]["json"]).read_bytes()
+    monkeypatch.setattr(evaluate_script, "evaluate", lambda *a, **k: pytest.fail("evaluated anyway"))
+    for flags in (["--logdir", str(tmp_path / "logs"), "--load_run", "other_run", "--checkpoint", "1"],
+                  ["--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1", "--set", "sim.nconmax=60"]):
+        with pytest.raises(SystemExit) as e:
+            evaluate_main([*small, *flags])
+        assert e.value.code == 2
+        line = capsys.readouterr().err.strip().splitlines()[-1]
+        assert line.startswith(f"error: {kept['files']['json']} holds another evaluation (")
+        assert line.endswith("is kept: pass --out <another folder> to write this one beside it, or remove that file "
+                             "to replace it")
+        assert Path(kept["files"]["json"]).read_bytes() == before
 
 
 TRACE_STEPS = 60  # long enough for an untrained policy to fall: the per-trial masks are exercised

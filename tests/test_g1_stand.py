@@ -265,7 +265,8 @@ def _sweep(trained: Path, out: Path, *extra: str) -> dict:
 @pytest.mark.parametrize("backend", ["warp", "mujoco"])
 def test_evaluate_sweeps_pushes_and_writes_the_table(trained, tmp_path, backend):
     data = _sweep(trained, tmp_path, "--backend", backend)
-    stem = "evaluation_push" if backend == "warp" else "evaluation_push_mujoco"
+    ckpt = Path(data["checkpoint"]).stem  # the run's latest model_<it>.pt; 1 trial per force, 2 forces, 0.3 s
+    stem = f"evaluation_push_{ckpt}{'' if backend == 'warp' else '_mujoco'}_resets1_forces_0_200_seconds0.3"
     assert data["files"]["json"] == str(tmp_path / f"{stem}.json")
     assert data["schema"] == PUSH_SCHEMA and data["task"] == "g1_stand" and data["backend"] == backend
     proto = data["protocol"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -99,6 +100,23 @@ def test_play_exports_the_policy(trained, tmp_path):
     jit = torch.jit.load(str(tmp_path / "policy.pt"))
     assert jit(torch.zeros(1, 97)).shape == (1, 29)
     assert "video" not in result
+
+
+def test_play_exports_each_checkpoint_of_a_run_into_its_own_folder(trained, tmp_path):
+    """Without --out, <run>/exported/<checkpoint>: playing checkpoint 7 leaves checkpoint 0's exports as they were."""
+    run = tmp_path / "logs" / "g1_sts" / "run"
+    shutil.copytree(Path(get_load_path(str(trained / "g1_sts"))).parent, run)
+    shutil.copy(run / "model_0.pt", run / "model_7.pt")
+    for it in (0, 7):
+        result = play_script.play(play_script.parse_args(
+            ["--task=g1_sts", "--load_run", "run", "--checkpoint", str(it), "--logdir", str(tmp_path / "logs"),
+             "--device", "cpu", "--seconds", "0.04", "--no-video"]))
+        assert result["exported"] == [str(run / "exported" / f"model_{it}" / name) for name in ("policy.pt",
+                                                                                                "policy.onnx")]
+    assert all((run / "exported" / f"model_{it}" / "policy.pt").is_file() for it in (0, 7))
+    args = play_script.parse_args(["--lane", "7", "--seed", "3"])
+    assert play_script.video_name(args) == "rollout_lane7_seed3.mp4"
+    assert play_script.video_name(play_script.parse_args([])) == "rollout.mp4"
 
 
 def test_play_records_video(trained, tmp_path, offscreen_gl):

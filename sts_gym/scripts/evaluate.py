@@ -23,7 +23,13 @@ trial: force, survived, fall time, pushes, max tilt) and <out>/evaluation_push.m
 
 Either protocol's own flags given to the other's task (--lanes, --steps, --seat-heights, --figures, --no-video,
 --name, --beta-max; --forces, --seconds) are one line `error: ...`; a task with neither chairs nor pushes too.
---backend mujoco suffixes the files' names with _mujoco.
+
+The files' names carry what sets their trials apart, so that evaluations of a run never replace each other: the
+checkpoint (`_model_500` for model_500.pt; nothing for a release's model.pt), `_mujoco` for --backend mujoco, then
+the seat heights, the beta_max, a seed other than the config's (`_seed2`), and --lanes, --resets other than the
+protocol's 50, --steps other than its 2000 (push sweep: --forces, --seconds), e.g. evaluation_model_500_mujoco_seed2.
+A file of that name from another checkpoint or other --set overrides (two runs evaluated into one --out) is kept: the
+evaluation stops before any work, saying so.
 """
 
 from __future__ import annotations
@@ -40,13 +46,16 @@ select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
 from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, default_resets, evaluate,  # noqa: E402
-                                    protocol_from_args)
+                                    protocol_from_args, recorded_path)
 from sts_gym.eval.push_sweep import (DEFAULT_CPU_RESETS, DEFAULT_FORCES, PUSH_OPTION, check_forces,  # noqa: E402
                                      check_seconds, push_sweep)
 from sts_gym.eval.result import write_report, write_result  # noqa: E402
+from sts_gym.eval.trials import Protocol  # noqa: E402
+from sts_gym.utils.checkpoints import file_sha256  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
+from sts_gym.utils.seeding import random_seed  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
 
@@ -120,14 +129,64 @@ def check_protocol_flags(args: argparse.Namespace, protocol: str) -> None:
             )
 
 
-def output_stem(args: argparse.Namespace, stem: str = "evaluation") -> str:
+PROTOCOL_RESETS = 50  # trials per lane (per force) of the paper's protocol; a file's name says when it ran fewer
+
+
+def output_stem(args: argparse.Namespace, checkpoint: Path, seed: int, default_seed: int, resets: int,
+                stem: str = "evaluation") -> str:
+    """The name (without .json / .md) of an evaluation's files: `stem` plus whatever sets its trials apart from the
+    protocol's run of a release's model.pt (see the module docstring)."""
+    if checkpoint.stem != "model":
+        stem += f"_{checkpoint.stem}"
     if args.backend != "warp":
         stem += f"_{args.backend}"
     if args.seat_heights:
         stem += "_seats_" + "_".join(f"{h:.3f}" for h in args.seat_heights)
     if args.beta_max is not None:
         stem += f"_beta_{args.beta_max:.2f}"
+    if seed != default_seed:
+        stem += f"_seed{seed}"
+    if args.lanes is not None and not args.seat_heights:
+        stem += f"_lanes{args.lanes}"
+    if resets != PROTOCOL_RESETS:
+        stem += f"_resets{resets}"
+    if args.steps is not None and args.steps != Protocol.steps:
+        stem += f"_steps{args.steps}"
+    if args.forces is not None and tuple(args.forces) != DEFAULT_FORCES:
+        stem += "_forces_" + "_".join(f"{f:g}" for f in args.forces)
+    if args.seconds is not None:
+        stem += f"_seconds{args.seconds:g}"
     return stem
+
+
+class EvaluationWouldReplaceError(UserError, FileExistsError):
+    """The evaluation's file name already holds the evaluation of another checkpoint or other overrides."""
+
+
+def check_not_replacing(out: Path, stem: str, checkpoint: Path, overrides: list[str]) -> None:
+    """Before any work: `<out>/<stem>.json` may be replaced only by the same evaluation again (same checkpoint,
+    by content, and the same --set overrides: the name says the rest); else EvaluationWouldReplaceError, which
+    says how to keep both. A file that is not an evaluation's JSON (torn, empty) holds nothing to keep."""
+    path = out / f"{stem}.json"
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(previous, dict):
+        return
+    differs = []
+    sha = previous.get("checkpoint_sha256")
+    if sha is not None and sha != file_sha256(checkpoint):
+        differs.append(f"checkpoint {previous.get('checkpoint')}")
+    elif sha is None and previous.get("checkpoint") not in (None, recorded_path(checkpoint)):
+        differs.append(f"checkpoint {previous.get('checkpoint')}")
+    before = (previous.get("protocol") or {}).get("config_overrides", [])
+    if sorted(before) != sorted(overrides):
+        differs.append(f"--set {' '.join(before) or '(none)'}")
+    if differs:
+        raise EvaluationWouldReplaceError(
+            f"{path} holds another evaluation ({', '.join(differs)}) and is kept: pass --out <another folder> to "
+            f"write this one beside it, or remove that file to replace it")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -137,12 +196,23 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"error: unknown --task {args.task!r}; registered: {task_registry.task_names}")
     _, train_cfg = task_registry.get_cfgs(args.task)
     seed = args.seed if args.seed is not None else int(train_cfg.seed)
+    if seed == -1:
+        seed = random_seed()  # drawn here, so that the files' names can say which
     with exit_on_user_error():
         protocol = evaluation_protocol(args.task)
         check_protocol_flags(args, protocol)
         if protocol == PUSH_SWEEP:
             return sweep_pushes(args, train_cfg, seed)
         return sit_to_stand(args, train_cfg, seed)
+
+
+def output_place(args: argparse.Namespace, ckpt: Path, train_cfg, seed: int, resets: int,
+                 stem: str = "evaluation") -> tuple[Path, str]:
+    """The folder and the file name of the evaluation's files, checked before any work."""
+    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
+    stem = output_stem(args, ckpt, seed, int(train_cfg.seed), resets, stem)
+    check_not_replacing(out, stem, ckpt, args.overrides)
+    return out, stem
 
 
 def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
@@ -153,6 +223,7 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[evaluate] checkpoint: {ckpt}")
+    out, stem = output_place(args, ckpt, train_cfg, seed, resets)
     result = evaluate(
         ckpt,
         task=args.task,
@@ -168,8 +239,6 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         progress=False if args.no_progress else None,
         beta_max=args.beta_max,
     )
-    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
-    stem = output_stem(args)
     files: dict = {}
     if args.figures:
         from sts_gym.eval.figures import make_figures
@@ -194,11 +263,11 @@ def sweep_pushes(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     resets = args.resets or default_resets(args.device, cpu=DEFAULT_CPU_RESETS)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[evaluate] checkpoint: {ckpt}")
+    out, stem = output_place(args, ckpt, train_cfg, seed, resets, "evaluation_push")
     result = push_sweep(ckpt, task=args.task, forces=forces, resets=resets, seconds=args.seconds,
                         backend=args.backend, device=args.device, seed=seed, overrides=args.overrides,
                         progress=False if args.no_progress else None)
-    out = Path(args.out) if args.out else ckpt.parent / "evaluation"
-    js, md = write_report(result.to_json(), result.markdown(), out, output_stem(args, "evaluation_push"))
+    js, md = write_report(result.to_json(), result.markdown(), out, stem)
     print(result.markdown())
     p, w = result.meta["protocol"], result.meta["wall_time_s"]
     print(f"[evaluate] {p['num_trials']} trials ({len(forces)} forces x {resets}) x {result.meta['steps_run']} "

@@ -41,8 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)")
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
     g.add_argument("--out", type=str, default=None,
-                   help="folder for video and exports (default: <run>/exported; logs/play/<task>_shipped_policy for "
-                        "the shipped policy)")
+                   help="folder for video and exports (default: <run>/exported/<checkpoint>, e.g. "
+                        "<run>/exported/model_500; logs/play/<task>_shipped_policy for the shipped policy)")
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
@@ -79,6 +79,28 @@ def evaluation_options(args: argparse.Namespace, env) -> dict:
     return options
 
 
+def output_folder(args: argparse.Namespace, ckpt: Path) -> Path:
+    """--out, else one folder per checkpoint (a run's model_500.pt: <run>/exported/model_500), so that playing
+    another checkpoint of the run never replaces these exports; the shipped policy's stays as released."""
+    if args.out:
+        return Path(args.out)
+    if ckpt == shipped_checkpoint(args.task):
+        return Path(args.logdir) / "play" / f"{args.task}_shipped_policy"
+    return ckpt.parent / "exported" / ckpt.stem
+
+
+def video_name(args: argparse.Namespace) -> str:
+    """rollout.mp4, its name carrying the flags that change what it shows (rollout_lane7_seed3.mp4)."""
+    name = "rollout"
+    if args.lane is not None:
+        name += f"_lane{args.lane}"
+    if args.push_force is not None:
+        name += f"_push{args.push_force:g}"
+    if args.seed is not None:
+        name += f"_seed{args.seed}"
+    return f"{name}.mp4"
+
+
 def play(args: argparse.Namespace) -> dict:
     if not args.no_video:
         require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
@@ -95,12 +117,7 @@ def play(args: argparse.Namespace) -> dict:
     runner.load(str(ckpt), map_location=env.device)
     env.set_evaluation_mode(**options)
 
-    if args.out:
-        out = Path(args.out)
-    elif ckpt == shipped_checkpoint(args.task):  # keep the shipped folder as it was released
-        out = Path(args.logdir) / "play" / f"{args.task}_shipped_policy"
-    else:
-        out = ckpt.parent / "exported"
+    out = output_folder(args, ckpt)
     out.mkdir(parents=True, exist_ok=True)
     exported = export_policy(runner, out)
     print(f"[play] exported {', '.join(str(p) for p in exported)}")
@@ -129,7 +146,7 @@ def play(args: argparse.Namespace) -> dict:
         r = RolloutRenderer(env.mj_model, None if seat is None else seat[0])
         frames = [r.frame(q, None if seat is None else seat[1]) for q in qpos]
         r.close()
-        video = out / "rollout.mp4"
+        video = out / video_name(args)
         write_video(str(video), frames, fps=int(round(1 / env.dt)))
         print(f"[play] video: {video}")
         result["video"] = str(video)
