@@ -132,12 +132,24 @@ def test_latest_checkpoint_skips_torn_ones_with_a_warning(trained, tmp_path):
     assert any("model_10.pt is corrupt or truncated" in m for m in messages)
 
 
-def test_latest_run_with_only_torn_checkpoints_falls_back_to_the_previous_run(trained, tmp_path):
+def test_latest_run_with_only_torn_checkpoints_is_an_error_naming_the_file_not_another_run(trained, registry,
+                                                                                         tmp_path):
+    """Resuming used to warn and continue an older run (its model_2, not the newest run's model_500)."""
     crashed = tmp_path / "dummy" / "2999-01-01_00-00-00_crashed"
     crashed.mkdir()
-    (crashed / "model_0.pt").write_bytes(b"")
-    with pytest.warns(UserWarning, match="empty"):
-        assert get_load_path(str(tmp_path / "dummy")) == os.path.join(trained.logger.log_dir, "model_2.pt")
+    (crashed / "model_500.pt").write_bytes(b"")
+    runs = _runs(tmp_path)
+    for load in (lambda: get_load_path(str(tmp_path / "dummy")),
+                 lambda: _runner(registry, tmp_path, "--resume")):
+        with pytest.raises(CheckpointError) as e:
+            load()
+        assert str(e.value) == (
+            f"checkpoint {crashed / 'model_500.pt'} is empty (0 bytes); run {crashed} has no other readable "
+            "checkpoint, and another run's is not taken in its place: pick the run to load with --load_run <run "
+            f"folder> (the others: {os.path.basename(trained.logger.log_dir)})")
+    assert _runs(tmp_path) == runs
+    assert get_load_path(str(tmp_path / "dummy"), load_run=os.path.basename(trained.logger.log_dir)) == os.path.join(
+        trained.logger.log_dir, "model_2.pt")
 
 
 @pytest.mark.parametrize("it, fault", [(10, "is corrupt or truncated"), (12, r"is empty \(0 bytes\)")])

@@ -7,7 +7,7 @@ import re
 import warnings
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.utils.checkpoints import CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.checkpoints import CheckpointError, CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
 
 STS_GYM_ROOT_DIR: str = STS_GYM_ROOT
 """Repository root (the folder holding ``sts_gym/``, ``logs/``, ``resources/``); ``sts_gym.STS_GYM_ROOT``."""
@@ -53,35 +53,42 @@ def get_load_path(root: str, load_run: str | int | None = -1, checkpoint: int | 
         load_run: ``-1`` (or ``None`` / ``""``) = latest run that has a checkpoint; another int = index into the
             runs sorted by name (``-2`` = the one before the latest); a string = a run
             folder name inside ``root`` or an absolute path to a run folder.
-        checkpoint: ``-1`` (or ``None``) = the highest ``model_<it>.pt`` that can be read: an empty or torn one
-            is skipped with a warning (with ``load_run`` -1, into earlier runs too); otherwise
-            ``model_<checkpoint>.pt``, which must be readable.
+        checkpoint: ``-1`` (or ``None``) = the highest ``model_<it>.pt`` of the run that can be read: an empty
+            or torn one is skipped with a warning, to the run's previous checkpoint (never into another run);
+            otherwise ``model_<checkpoint>.pt``, which must be readable.
 
     Raises:
         CheckpointNotFoundError (a FileNotFoundError): ``root`` missing or without runs, run missing, or
             checkpoint missing.
-        CheckpointError: the checkpoint asked for by number cannot be read.
+        CheckpointError: the checkpoint asked for by number cannot be read, or none of the run's can.
     """
     root = os.path.abspath(os.path.expanduser(str(root)))
     if load_run is None or load_run == "":
         load_run = -1
-    run_dirs = _runs_to_search(root, load_run)
-    if checkpoint is None or checkpoint == -1:
-        for run_dir in run_dirs:
-            for it in reversed(list_checkpoints(run_dir)):
-                path = os.path.join(run_dir, f"model_{it}.pt")
-                problem = checkpoint_problem(path)
-                if problem is None:
-                    return path
-                warnings.warn(f"skipping {problem}; trying the previous checkpoint", stacklevel=2)
-        if len(run_dirs) == 1 and not list_checkpoints(run_dirs[0]):
-            raise CheckpointNotFoundError(
-                f"Run folder {run_dirs[0]!r} has no model_<it>.pt checkpoint "
-                f"(contents: {sorted(os.listdir(run_dirs[0]))}). Pick another run with --load_run."
-            )
-        raise CheckpointNotFoundError(f"No readable model_<it>.pt checkpoint in {', '.join(map(repr, run_dirs))}.")
-    run_dir = run_dirs[0]
+    run_dir = _run_to_search(root, load_run)
     its = list_checkpoints(run_dir)
+    if checkpoint is None or checkpoint == -1:
+        if not its:
+            raise CheckpointNotFoundError(
+                f"Run folder {run_dir!r} has no model_<it>.pt checkpoint "
+                f"(contents: {sorted(os.listdir(run_dir))}). Pick another run with --load_run."
+            )
+        problems = []
+        for it in reversed(its):
+            path = os.path.join(run_dir, f"model_{it}.pt")
+            problem = checkpoint_problem(path)
+            if problem is None:
+                return path
+            problems.append(problem)
+            if it != its[0]:
+                warnings.warn(f"skipping {problem}; trying the previous checkpoint", stacklevel=2)
+        # Another run's checkpoint is never taken in its place: resuming it would continue some other training.
+        others = [r for r in list_runs(os.path.dirname(run_dir)) if r != os.path.basename(run_dir)]
+        listed = f" (the others: {', '.join(others[-3:])})" if others else ""
+        raise CheckpointError(
+            f"{problems[0]}; run {run_dir} has no other readable checkpoint, and another run's is not taken in its "
+            f"place: pick the run to load with --load_run <run folder>{listed}"
+        )
     if checkpoint not in its:
         raise CheckpointNotFoundError(
             f"Checkpoint model_{checkpoint}.pt not found in {run_dir!r}. Available iterations: {its or 'none'}; "
@@ -92,10 +99,10 @@ def get_load_path(root: str, load_run: str | int | None = -1, checkpoint: int | 
     return path
 
 
-def _runs_to_search(root: str, load_run: str | int) -> list[str]:
-    """Run folders that ``load_run`` selects, newest first: one, or for ``-1`` every run that has a checkpoint."""
+def _run_to_search(root: str, load_run: str | int) -> str:
+    """The run folder that ``load_run`` selects; for ``-1`` the newest run that has a checkpoint."""
     if isinstance(load_run, (str, os.PathLike)) and os.path.isdir(os.path.join(root, os.fspath(load_run))):
-        return [os.path.join(root, os.fspath(load_run))]  # also covers absolute paths
+        return os.path.join(root, os.fspath(load_run))  # also covers absolute paths
     if not os.path.isdir(root):
         raise CheckpointNotFoundError(
             f"Experiment folder {root!r} does not exist. Check --experiment_name / --logdir, "
@@ -118,7 +125,7 @@ def _runs_to_search(root: str, load_run: str | int) -> list[str]:
             )
         if with_ckpt[-1] != runs[-1]:
             print(f"[get_load_path] Latest run {runs[-1]!r} has no checkpoint; using {with_ckpt[-1]!r}.")
-        return [os.path.join(root, r) for r in reversed(with_ckpt)]
+        return os.path.join(root, with_ckpt[-1])
     if not -len(runs) <= index < len(runs):
         raise CheckpointNotFoundError(f"Run index {index} out of range: {root!r} has {len(runs)} runs: {runs}.")
-    return [os.path.join(root, runs[index])]
+    return os.path.join(root, runs[index])
