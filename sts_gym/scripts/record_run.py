@@ -1,0 +1,49 @@
+"""Add a from-scratch run to the record of the recipe (sts_gym.eval.reproducibility), judged on its final checkpoint.
+
+    python sts_gym/scripts/record_run.py logs/g1_sts/<run> --evaluations <fresh draws>/evaluation*.json \\
+        --c-evaluation <one draw>/evaluation_mujoco.json --card "NVIDIA H100 80GB HBM3" --commit <sha> \\
+        --wall-minutes 9.4
+
+Pools the evaluations' trials per lane (as one evaluation of all of them would), takes the C evaluation's success,
+reads seed, envs and env steps from the run folder, and adds one entry to --record (default
+resources/policies/g1_sts/reproducibility.json), replacing an entry of the same run. Every run of the recipe goes in,
+failures too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from sts_gym import STS_GYM_ROOT
+from sts_gym.eval.reproducibility import RecordError, add_entry, run_entry
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(prog="record_run.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", type=Path, help="the run folder (env_cfg.json, train_cfg.json, model_<it>.pt)")
+    p.add_argument("--evaluations", type=Path, nargs="+", required=True,
+                   help="evaluation*.json of the final checkpoint on fresh draws of the protocol")
+    p.add_argument("--c-evaluation", type=Path, default=None, help="its evaluation_mujoco.json on one of those draws")
+    p.add_argument("--card", required=True, help="the GPU it trained on, as nvidia-smi names it")
+    p.add_argument("--commit", required=True, help="the git commit it trained at")
+    p.add_argument("--wall-minutes", type=float, required=True, help="launch to final checkpoint, minutes")
+    p.add_argument("--record", type=Path, default=Path(STS_GYM_ROOT) / "resources/policies/g1_sts/reproducibility.json")
+    args = p.parse_args(argv)
+    if not args.wall_minutes > 0:
+        p.error(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
+    try:
+        entry = run_entry(args.run, args.evaluations, card=args.card, commit=args.commit,
+                          wall_minutes=args.wall_minutes, c_evaluation=args.c_evaluation)
+    except RecordError as e:
+        p.error(str(e))
+    add_entry(args.record, entry)
+    print(json.dumps(entry, indent=1))
+    print(f"added to {args.record}")
+    return entry
+
+
+if __name__ == "__main__":
+    main()
