@@ -42,6 +42,59 @@ def test_a_bad_override_says_what_is_wrong(text, message):
         update_cfg_from_args(env_cfg, None, get_args(["--set", text]))
 
 
+@pytest.mark.parametrize("text, message", [
+    ("sim.dt=-0.01", r"sim\.dt must be a time step > 0 \(s\), got -0\.01$"),
+    ("env.episode_length_s=-1", r"env\.episode_length_s must be a duration > 0 \(s\), got -1$"),
+    ("env.num_envs=3.5", r"env\.num_envs takes an integer \(now 4096\), got 3\.5$"),
+    ("env.num_envs=0", r"env\.num_envs must be a positive number of envs, got 0$"),
+    ("env.num_envs=True", r"env\.num_envs takes an integer \(now 4096\), got True$"),
+    ("train.algorithm.learning_rate='fast'", r"train\.algorithm\.learning_rate takes a number \(now 0\.001\), "
+                                             r"got 'fast'$"),
+    ("train.algorithm.learning_rate=-1e-3", r"train\.algorithm\.learning_rate must be a positive number, "
+                                            r"got -0\.001$"),
+    ("train.algorithm.learning_rate=1e999", r"train\.algorithm\.learning_rate takes a finite number, "
+                                           r"got inf$"),
+    ("curriculum.mode=5", r"curriculum\.mode takes a quoted string \(now 'per_env'\), got 5$"),
+    ("curriculum.mode='gobal'", r"curriculum\.mode must be one of the curriculum modes \(per_env, global\), "
+                                r"got 'gobal'$"),
+    ("sim.backend='foo'", r"sim\.backend must be one of the simulator backends \(warp, mujoco\), got 'foo'$"),
+    ("sim.substeps=0", r"sim\.substeps must be an integer >= 1, got 0$"),
+    ("sim.substeps=2.5", r"sim\.substeps takes an integer \(now 10\), got 2\.5$"),
+    ("train.runner.save_interval=0", r"train\.runner\.save_interval must be an integer >= 1 .*, got 0$"),
+    ("termination.seated_timeout_s='long'", r"termination\.seated_timeout_s takes a number or None "
+                                            r"\(now 8\.0\), got 'long'$"),
+    ("rewards.terms.zmp.weight='high'", r"rewards\.terms\.zmp\.weight takes a number \(now 4\.0\), got 'high'$"),
+    ("sim.capture_env_step=1", r"sim\.capture_env_step takes True or False \(now False\), got 1$"),
+])
+def test_a_set_value_that_does_not_fit_its_field_names_it_and_what_it_takes(text, message):
+    env_cfg, train_cfg = task_registry.get_cfgs("g1_sts")
+    with pytest.raises(ConfigOverrideError, match=rf"^--set .*: {message}"):
+        update_cfg_from_args(env_cfg, train_cfg, get_args(["--set", text]))
+
+
+def test_set_values_that_fit_are_taken_as_the_field_takes_them():
+    env_cfg, train_cfg = task_registry.get_cfgs("g1_sts")
+    update_cfg_from_args(env_cfg, train_cfg, get_args([
+        "--set", "sim.dt=1", "--set", "sim.train_backend_cpu=None", "--set", "control.joint_frictionloss=0",
+        "--set", "train.runner.load_run='2026-01-01_00-00-00'", "--set", "rewards.terms.zmp.params.k=10",
+        "--set", "rewards.terms.joint_limits.params.joints=['.*_elbow_joint']", "--set", "env.num_envs=8"]))
+    assert env_cfg.sim.dt == 1.0 and isinstance(env_cfg.sim.dt, float) and env_cfg.sim.train_backend_cpu is None
+    assert env_cfg.control.joint_frictionloss == 0.0 and train_cfg.runner.load_run == "2026-01-01_00-00-00"
+    assert env_cfg.rewards.terms.zmp.params["k"] == 10 and env_cfg.env.num_envs == 8
+    assert env_cfg.rewards.terms.joint_limits.params["joints"] == [".*_elbow_joint"]  # a term's params: its own
+
+
+@pytest.mark.parametrize("text", ["sim.dt=-0.01", "train.algorithm.learning_rate='fast'"])
+def test_train_checks_set_values_before_building_anything(text, tmp_path, monkeypatch):
+    from sts_gym.scripts import train as train_script
+
+    monkeypatch.setattr(task_registry, "build_env", lambda *a, **k: pytest.fail("an env was built"))
+    args = train_script.parse_args(["--device", "cpu", "--num_envs", "2", "--logdir", str(tmp_path), "--set", text])
+    with pytest.raises(ConfigOverrideError, match=r"^--set "):
+        train_script.train(args)
+    assert not list(tmp_path.iterdir())
+
+
 def test_train_py_reports_a_bad_override_in_one_line(tmp_path):
     r = subprocess.run([sys.executable, "sts_gym/scripts/train.py", "--device", "cpu", "--num_envs", "2",
                         "--logdir", str(tmp_path), "--set", "rewards.terms.nope.weight=1"],

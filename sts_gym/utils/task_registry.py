@@ -22,7 +22,7 @@ from sts_gym.utils.cli import get_args
 from sts_gym.utils.configs import class_to_dict, json_default, train_cfg_to_rsl_rl
 from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
-from sts_gym.utils.overrides import parse_override, update_cfg_from_args
+from sts_gym.utils.overrides import apply_overrides, parse_override, update_cfg_from_args
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT, STS_GYM_ROOT_DIR, get_load_path
 from sts_gym.utils.seeding import set_seed
 
@@ -182,6 +182,8 @@ class TaskRegistry:
         args = get_args([]) if args is None else args
         if env_cfg is None:
             env_cfg, _ = self.get_cfgs(name)
+        # The train config's --set values are applied with the runner, after the env is built: checked now.
+        apply_overrides(None, copy.deepcopy(self.train_cfgs[name]), getattr(args, "overrides", None) or [])
         update_cfg_from_args(env_cfg, None, args)
 
         device, seed = configure_distributed(args, base_seed=getattr(env_cfg, "seed", None))
