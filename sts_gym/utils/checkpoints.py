@@ -6,8 +6,10 @@ Imports torch only (not rsl-rl, MuJoCo or Warp).
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import os
+import shutil
 import uuid
 from collections.abc import Iterator, Mapping
 from typing import IO, Any
@@ -37,13 +39,34 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+class DiskFullError(UserError, OSError):
+    """A file could not be written for want of space; what was there before is kept."""
+
+
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _disk_full_error(path: str, error: OSError) -> DiskFullError:
+    folder = os.path.dirname(path)
+    try:
+        free = f"{shutil.disk_usage(folder).free / 2**20:.0f} MiB free there"
+    except OSError:
+        free = "free space unknown"
+    full = DiskFullError(f"cannot write {path}: {error.strerror} ({free}); the file it would replace is kept as it "
+                         "was: free some space and run again (a training goes on from its last checkpoint with "
+                         "--resume)")
+    full.errno = error.errno
+    return full
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, text: bool = False) -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path`` for writing (binary, or UTF-8 text); on success it replaces
     ``path`` in one step.
 
     Readers see the old file or the complete new one, never a torn one (a run killed mid-save, a full disk).
-    On error the temporary file is removed and ``path`` is left as it was.
+    On error the temporary file is removed and ``path`` is left as it was; a full disk (or quota) is a
+    DiskFullError, a UserError that says so.
     """
     path = os.fspath(path)
     folder, name = os.path.split(os.path.abspath(path))
@@ -55,9 +78,11 @@ def atomic_write(path: str | os.PathLike, text: bool = False) -> Iterator[IO[Any
             f.flush()
             os.fsync(f.fileno())  # the data is on disk before the name points at it
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
+        if isinstance(e, OSError) and not isinstance(e, UserError) and e.errno in _DISK_FULL:
+            raise _disk_full_error(path, e) from None
         raise
 
 
