@@ -519,12 +519,15 @@ def test_bad_protocol_flags_are_rejected(flags, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_more_lanes_than_the_library_has(logdir):
+def test_more_lanes_than_the_library_has(logdir, capsys):
     env_cfg, _ = task_registry.get_cfgs("g1_sts")
     n = len(json.loads(str(np.load(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))["meta"]))["lane_heights"])
-    with pytest.raises(ValueError, match=rf"lanes must be in 1\.\.{n}"):
+    with pytest.raises(SystemExit) as e:
         evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
                        "--load_run", "-1"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: --lanes must be in 1..{n} (the pose library's lanes), got {n + 1}")
 
 
 @pytest.mark.parametrize("damage, fault", [("garbage", "is corrupt or unreadable"),

@@ -399,7 +399,7 @@ def test_registry_import_is_light():
 def test_registry_unknown_task_lists_registered(registry):
     for call in (registry.get_task_class, registry.get_cfgs, registry.make_env,
                  lambda name: registry.build_env(name, EnvCfg(), "cpu")):
-        with pytest.raises(ValueError, match=r"'nope' is not registered. Registered tasks: \['dummy'\]"):
+        with pytest.raises(ValueError, match=r"^unknown --task 'nope'; registered tasks: dummy \("):
             call("nope")
 
 

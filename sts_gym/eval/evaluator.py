@@ -29,8 +29,9 @@ from sts_gym.eval import metrics
 from sts_gym.eval.result import EvalResult
 from sts_gym.eval.trials import Protocol, TrialAccumulator, released_test_failures, run_trials
 from sts_gym.sim import BACKENDS as SIM_BACKENDS
+from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE
 from sts_gym.sts.poses.generator import generate
-from sts_gym.sts.poses.library import PoseLibrary, read_library_file
+from sts_gym.sts.poses.library import PoseLibrary, library_lanes
 from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.devices import resolve_device
 from sts_gym.utils.errors import UserError
@@ -114,6 +115,10 @@ BACKENDS = tuple(SIM_BACKENDS)  # the simulators `sts_gym.sim.make_sim` builds (
 TRACE_MODES = ("none", "lanes", "all")
 
 
+class EvaluationRequestError(UserError, ValueError):
+    """An evaluation asked for with arguments it cannot run with (too many lanes, no resets, an unknown backend)."""
+
+
 @dataclass
 class RolloutRequest:
     """What every evaluation rollout of a checkpoint takes (the sit-to-stand protocol's, the push sweep's), checked
@@ -133,15 +138,15 @@ class RolloutRequest:
 
     def __post_init__(self) -> None:
         if self.resets < 1:
-            raise ValueError(f"resets must be >= 1, got {self.resets}")
+            raise EvaluationRequestError(f"resets must be >= 1, got {self.resets}")
         if self.backend not in BACKENDS:
-            raise ValueError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {self.backend!r}")
+            raise EvaluationRequestError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {self.backend!r}")
         self.checkpoint = Path(self.checkpoint)
         if not self.checkpoint.is_file():
             raise FileNotFoundError(f"checkpoint not found: {self.checkpoint}")
         self.seed = random_seed() if self.seed == -1 else int(self.seed)
         if not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
+            raise EvaluationRequestError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
         self.device = resolve_device(self.device)
         self.overrides = list(self.overrides)
 
@@ -162,16 +167,17 @@ class EvalRequest(RolloutRequest):
 
     def __post_init__(self) -> None:
         if self.trace not in TRACE_MODES:
-            raise ValueError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
+            raise EvaluationRequestError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
         if self.beta_max is not None and not (math.isfinite(self.beta_max) and self.beta_max > 0):
-            raise ValueError(f"beta_max must be a positive number (the delta law's action bound), got {self.beta_max}")
+            raise EvaluationRequestError(
+                f"beta_max must be a positive number (the delta law's action bound), got {self.beta_max}")
         if self.seat_heights is not None:
             if self.lanes is not None and self.lanes != len(self.seat_heights):
-                raise ValueError(
+                raise EvaluationRequestError(
                     f"--lanes {self.lanes} conflicts with {len(self.seat_heights)} --seat-heights (one lane each)"
                 )
             if not self.seat_heights:
-                raise ValueError("seat_heights is empty")
+                raise EvaluationRequestError("seat_heights is empty")
         super().__post_init__()
 
 
@@ -225,17 +231,23 @@ def seated_starts(request: EvalRequest, env_cfg: Any) -> SeatedStarts:
         library = library_for_seat_heights(request.seat_heights, request.resets, request.seed, request.device,
                                            request.generator_workers, request.progress)
         return SeatedStarts(len(request.seat_heights), library, time.perf_counter() - t)
-    available = _library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
+    available = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
     num_lanes = available if request.lanes is None else request.lanes
     if not 1 <= num_lanes <= available:
-        raise ValueError(f"lanes must be in 1..{available} (the pose library's lanes), got {num_lanes}")
+        raise EvaluationRequestError(f"--lanes must be in 1..{available} (the pose library's lanes), got {num_lanes}")
     return SeatedStarts(num_lanes, None, 0.0)
 
 
-def _library_lanes(path: Path) -> int:
-    """Number of lanes of a pose-library file (PoseLibraryError if it cannot be read; the env validates the rest
-    when it loads it)."""
-    return len(read_library_file(path)[1]["lane_heights"])
+def check_lanes_exist(task: str, lanes: int | None, overrides: list[str]) -> None:
+    """Before anything is loaded or trained: `lanes` (--lanes) must not exceed the lanes of the task's pose library
+    (its config with `overrides`); EvaluationRequestError if it does."""
+    if lanes is None:
+        return
+    env_cfg, _ = task_registry.get_cfgs(task)
+    apply_overrides(env_cfg, None, overrides)
+    available = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
+    if not 1 <= lanes <= available:
+        raise EvaluationRequestError(f"--lanes must be in 1..{available} (the pose library's lanes), got {lanes}")
 
 
 def build_rollout_env(request: RolloutRequest, env_cfg: Any, num_envs: int) -> Any:
@@ -559,6 +571,11 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         bad = [h for h in args.seat_heights if not (math.isfinite(h) and h > 0)]
         if bad:
             parser.error(f"--seat-heights must be positive seat tops in metres, got {bad}")
+        lo, hi = FEASIBLE_SEAT_RANGE
+        bad = [h for h in args.seat_heights if not lo <= h <= hi]
+        if bad:
+            parser.error(f"--seat-heights must be seat tops the robot can sit on, {lo:.2f}-{hi:.2f} m for this "
+                         f"model, got {bad}")
 
 
 def protocol_from_args(args: argparse.Namespace) -> Protocol:

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, default_resets, evaluate,
-                                    protocol_from_args)
+from sts_gym.eval.evaluator import (add_protocol_args, check_lanes_exist, check_protocol_args, default_resets,
+                                    evaluate, protocol_from_args)
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
-from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs
+from sts_gym.utils.run_folders import (DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs,
+                                      require_writable_folder)
 from sts_gym.utils.task_registry import task_registry
 
 # variant -> (row name, removed component), in Table 3's order
@@ -100,6 +101,12 @@ def train_variant(variant: str, args: argparse.Namespace) -> Path:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    # Before any variant is trained or evaluated: the task, the lanes and the output folder.
+    task_registry.get_cfgs(args.task)
+    if not args.seat_heights:
+        check_lanes_exist(args.task, args.lanes, args.overrides)
+    out = Path(args.out) if args.out else Path(args.logdir or DEFAULT_LOG_ROOT) / "ablation"
+    require_writable_folder(out, "--out")
     runs = dict(args.run_paths)
     for v in args.variants:
         if v not in runs:
@@ -118,7 +125,6 @@ def main(argv: list[str] | None = None) -> dict:
         results[v] = {"run": str(runs[v]), "removed_component": removed, **res.to_json(label)}
         rows[label if v == "full" else f"{label} (no {removed})"] = res.overall
     table = metrics.markdown_table(rows)
-    out = Path(args.out) if args.out else Path(args.logdir or DEFAULT_LOG_ROOT) / "ablation"
     out.mkdir(parents=True, exist_ok=True)
     data = {"schema": "sts_gym.ablation/1", "variants": results, "table_markdown": table}
     (out / "ablation.json").write_text(json.dumps(data, indent=2, allow_nan=False))

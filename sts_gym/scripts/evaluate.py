@@ -45,8 +45,8 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import (add_protocol_args, check_protocol_args, default_resets, evaluate,  # noqa: E402
-                                    protocol_from_args, recorded_path)
+from sts_gym.eval.evaluator import (add_protocol_args, check_lanes_exist, check_protocol_args,  # noqa: E402
+                                    default_resets, evaluate, protocol_from_args, recorded_path)
 from sts_gym.eval.push_sweep import (DEFAULT_CPU_RESETS, DEFAULT_FORCES, PUSH_OPTION, check_forces,  # noqa: E402
                                      check_seconds, push_sweep)
 from sts_gym.eval.result import write_report, write_result  # noqa: E402
@@ -55,6 +55,7 @@ from sts_gym.utils.checkpoints import file_sha256  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
 from sts_gym.utils.policy_io import resolve_checkpoint  # noqa: E402
+from sts_gym.utils.run_folders import require_writable_folder  # noqa: E402
 from sts_gym.utils.seeding import random_seed  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 
@@ -192,13 +193,11 @@ def check_not_replacing(out: Path, stem: str, checkpoint: Path, overrides: list[
 def main(argv: list[str] | None = None) -> dict:
     """Run the task's evaluation; returns the JSON written plus the output paths under "files"."""
     args = parse_args(argv)
-    if args.task not in task_registry.task_names:
-        raise SystemExit(f"error: unknown --task {args.task!r}; registered: {task_registry.task_names}")
-    _, train_cfg = task_registry.get_cfgs(args.task)
-    seed = args.seed if args.seed is not None else int(train_cfg.seed)
-    if seed == -1:
-        seed = random_seed()  # drawn here, so that the files' names can say which
     with exit_on_user_error():
+        _, train_cfg = task_registry.get_cfgs(args.task)
+        seed = args.seed if args.seed is not None else int(train_cfg.seed)
+        if seed == -1:
+            seed = random_seed()  # drawn here, so that the files' names can say which
         protocol = evaluation_protocol(args.task)
         check_protocol_flags(args, protocol)
         if protocol == PUSH_SWEEP:
@@ -211,6 +210,7 @@ def output_place(args: argparse.Namespace, ckpt: Path, train_cfg, seed: int, res
     """The folder and the file name of the evaluation's files, checked before any work."""
     out = Path(args.out) if args.out else ckpt.parent / "evaluation"
     stem = output_stem(args, ckpt, seed, int(train_cfg.seed), resets, stem)
+    require_writable_folder(out, "--out")
     check_not_replacing(out, stem, ckpt, args.overrides)
     return out, stem
 
@@ -221,6 +221,8 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     resets = args.resets or default_resets(args.device)
     if args.figures:
         require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
+    if not args.seat_heights:
+        check_lanes_exist(args.task, args.lanes, args.overrides)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[evaluate] checkpoint: {ckpt}")
     out, stem = output_place(args, ckpt, train_cfg, seed, resets)

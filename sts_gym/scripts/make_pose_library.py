@@ -73,18 +73,19 @@ def main(argv: list[str] | None = None) -> None:
         out = output_path(args.out, args.force)
 
     t0 = time.time()
-    try:
-        lib = generator.generate(
-            seat_heights=args.seat_heights,
-            poses_per_lane=args.poses_per_lane,
-            seed=args.seed,
-            workers=args.workers,
-            progress=False if args.no_progress else None,
-            seat_jitter=args.seat_jitter,
-        )
-    except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
-    path = generator.save_library(lib, out)
+    with exit_on_user_error():
+        try:
+            lib = generator.generate(
+                seat_heights=args.seat_heights,
+                poses_per_lane=args.poses_per_lane,
+                seed=args.seed,
+                workers=args.workers,
+                progress=False if args.no_progress else None,
+                seat_jitter=args.seat_jitter,
+            )
+        except ValueError as e:  # arguments the generator cannot use (a seat the robot cannot sit on), found first
+            raise UserError(str(e)) from None
+        path = generator.save_library(lib, out)
     meta = lib["meta"]
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.time() - t0:.0f} s: {meta['total']} poses")
     print(f"rejections (all lanes): {json.dumps(meta['rejections'])}")

@@ -13,6 +13,7 @@ unless --push_force). A task flag of another task (--lane for g1_stand) is an er
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
 from pathlib import Path
@@ -24,9 +25,13 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
+from sts_gym import STS_GYM_ROOT  # noqa: E402
 from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
+from sts_gym.sts.poses.library import library_lanes  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
+from sts_gym.utils.overrides import apply_overrides  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
+from sts_gym.utils.run_folders import require_writable_folder  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 from sts_gym.utils.trained_config import warn_if_trained_differently  # noqa: E402
 
@@ -67,12 +72,24 @@ def check_task_flags(args: argparse.Namespace, task_class: type) -> None:
                                               f"{', '.join(users) or 'no registered task'})")
 
 
+def check_lane(args: argparse.Namespace, env_cfg) -> None:
+    """Before anything is built: --lane must be a lane of the task's pose library (its config with --set)."""
+    if args.lane is None:
+        return
+    env_cfg = copy.deepcopy(env_cfg)
+    apply_overrides(env_cfg, None, args.overrides)
+    lanes = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
+    if not 0 <= args.lane < lanes:
+        raise UnsupportedEvaluationOption(f"--lane must be a chair lane of the pose library, 0..{lanes - 1}, got "
+                                          f"{args.lane}")
+
+
 def evaluation_options(args: argparse.Namespace, env) -> dict:
     """The `set_evaluation_mode` keyword options of the task flags given."""
     options: dict = {}
     if args.lane is not None:
         if not 0 <= args.lane < env.num_lanes:
-            raise SystemExit(f"--lane must be in 0..{env.num_lanes - 1}, got {args.lane}")
+            raise UnsupportedEvaluationOption(f"--lane must be in 0..{env.num_lanes - 1}, got {args.lane}")
         options["lanes"] = torch.full((env.num_envs,), args.lane)
     if args.push_force is not None:
         options["push_force"] = args.push_force
@@ -106,8 +123,10 @@ def play(args: argparse.Namespace) -> dict:
         require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
     check_task_flags(args, task_registry.get_task_class(args.task))
+    check_lane(args, env_cfg)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[play] checkpoint: {ckpt}")
+    require_writable_folder(output_folder(args, ckpt), "--out")
     env_cfg.env.num_envs = args.num_envs or 1
     env_cfg.noise.add_noise = False
     env, env_cfg = task_registry.make_env(args.task, args=args, env_cfg=env_cfg)

@@ -7,11 +7,17 @@ import warnings
 
 import torch
 
+from sts_gym.utils.errors import UserError
+
 CPU_DEFAULT_NUM_ENVS: int = 16
 """On CPU, ``env.num_envs`` is capped to ``env.num_envs_cpu`` (this when unset) unless ``--num_envs`` is given."""
 
 DEVICE_RE = re.compile(r"^(cpu|cuda(?::(\d+))?)$")
 """The device strings accepted: ``cpu``, ``cuda``, ``cuda:N``."""
+
+
+class DeviceError(UserError, ValueError):
+    """A ``--device`` that is not a device, or a CUDA device this machine does not have."""
 
 
 def cuda_device_count() -> int:
@@ -26,7 +32,7 @@ def resolve_device(requested: str | None, device_count: int | None = None) -> st
     ``device_count`` overrides ``torch.cuda.device_count()`` (for tests).
 
     Raises:
-        ValueError: unknown device string, or a CUDA device that does not exist.
+        DeviceError (a ValueError): unknown device string, or a CUDA device that does not exist.
     """
     count = cuda_device_count() if device_count is None else device_count
     if requested is None:
@@ -40,14 +46,14 @@ def resolve_device(requested: str | None, device_count: int | None = None) -> st
         return "cpu"
     m = DEVICE_RE.match(requested.strip().lower())
     if m is None:
-        raise ValueError(f"Unknown device {requested!r}; use 'cpu', 'cuda' or 'cuda:N'.")
+        raise DeviceError(f"Unknown device {requested!r}; use 'cpu', 'cuda' or 'cuda:N'.")
     if m.group(1) == "cpu":
         return "cpu"
     index = int(m.group(2)) if m.group(2) is not None else 0
     if count == 0:
-        raise ValueError(f"Device {requested!r} requested but CUDA is not available here; use --device cpu.")
+        raise DeviceError(f"Device {requested!r} requested but CUDA is not available here; use --device cpu.")
     if index >= count:
-        raise ValueError(
+        raise DeviceError(
             f"Device {requested!r} does not exist: {count} CUDA device(s) visible "
             f"({', '.join(f'cuda:{i}' for i in range(count))})."
         )

@@ -16,7 +16,8 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from sts_gym.utils.devices import cuda_device_count, resolve_device
+from sts_gym.utils.devices import DeviceError, cuda_device_count, resolve_device
+from sts_gym.utils.errors import UserError
 from sts_gym.utils.seeding import random_seed
 
 TORCHRUN_HINT = "launch with: torchrun --nproc_per_node=N sts_gym/scripts/train.py --distributed ..."
@@ -68,6 +69,10 @@ def dist_info_from_env(env: Mapping[str, str] | None = None) -> DistInfo:
     return DistInfo(world_size=world_size, rank=rank, local_rank=local_rank)
 
 
+class LaunchError(UserError, RuntimeError):
+    """A launch that does not match its flags (--distributed without torchrun, or torchrun without it)."""
+
+
 def is_main_process(info: DistInfo | None = None) -> bool:
     """True on the process that writes logs, configs and checkpoints (rank 0)."""
     return (dist_info_from_env() if info is None else info).is_main
@@ -112,9 +117,9 @@ def configure_distributed(
         ``None`` if neither is given.
 
     Raises:
-        RuntimeError: ``--distributed`` without torchrun, torchrun without ``--distributed``,
+        LaunchError (a RuntimeError): ``--distributed`` without torchrun, torchrun without ``--distributed``,
             no CUDA, or fewer GPUs than ``LOCAL_RANK`` needs.
-        ValueError: ``--device`` conflicts with the per-rank device.
+        DeviceError (a ValueError): ``--device`` conflicts with the per-rank device, or names no device here.
     """
     info = dist_info_from_env() if info is None else info
     distributed = bool(getattr(args, "distributed", False))
@@ -125,28 +130,28 @@ def configure_distributed(
 
     if not distributed:
         if info.is_distributed:
-            raise RuntimeError(
+            raise LaunchError(
                 f"WORLD_SIZE={info.world_size} (torchrun) but --distributed was not passed; add --distributed, "
                 "or run without torchrun for a single GPU."
             )
         return resolve_device(requested, device_count), seed if seed is None else rank_seed(seed, 0)
 
     if not info.is_distributed:
-        raise RuntimeError(
+        raise LaunchError(
             f"--distributed needs WORLD_SIZE > 1 set by torchrun (got WORLD_SIZE={info.world_size}); "
             f"{TORCHRUN_HINT}. For one GPU, drop --distributed."
         )
     count = cuda_device_count() if device_count is None else device_count
     if count == 0:
-        raise RuntimeError("--distributed needs CUDA GPUs (NCCL backend), but no CUDA device is available.")
+        raise LaunchError("--distributed needs CUDA GPUs (NCCL backend), but no CUDA device is available.")
     if info.local_rank >= count:
-        raise RuntimeError(
+        raise LaunchError(
             f"LOCAL_RANK={info.local_rank} needs cuda:{info.local_rank}, but only {count} GPU(s) are visible; "
             f"use --nproc_per_node <= {count}."
         )
     device = f"cuda:{info.local_rank}"
     if requested is not None and requested not in ("cuda", device):
-        raise ValueError(
+        raise DeviceError(
             f"--device {requested!r} conflicts with distributed training: rank {info.rank} must use {device} "
             "(LOCAL_RANK); drop --device or pass --device cuda."
         )

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 import warnings
+from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
 from sts_gym.utils.checkpoints import CheckpointError, CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.errors import UserError
 
 STS_GYM_ROOT_DIR: str = STS_GYM_ROOT
 """Repository root (the folder holding ``sts_gym/``, ``logs/``, ``resources/``); ``sts_gym.STS_GYM_ROOT``."""
@@ -18,6 +21,26 @@ DEFAULT_LOG_ROOT: str = os.path.join(STS_GYM_ROOT_DIR, "logs")
 RUN_TIMESTAMP_FORMAT: str = "%Y-%m-%d_%H-%M-%S"
 
 _CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
+
+
+class OutputFolderError(UserError, OSError):
+    """A folder that outputs cannot be written to."""
+
+
+def require_writable_folder(folder: str | os.PathLike, flag: str) -> None:
+    """Before any work: files can be created in ``folder`` (or, where it does not exist yet, in the nearest folder
+    above it that does, which makes it). OutputFolderError naming ``flag``, the option that picks it, if not.
+    Creates nothing."""
+    folder = Path(folder).expanduser().absolute()
+    nearest = next(p for p in (folder, *folder.parents) if p.exists())
+    if not nearest.is_dir():
+        raise OutputFolderError(f"cannot write to {folder}: {nearest} is a file, not a folder; pick another {flag}")
+    try:
+        with tempfile.TemporaryFile(dir=nearest):
+            pass
+    except OSError as e:
+        raise OutputFolderError(f"cannot write to {folder}: {e.strerror or e} ({nearest}); pick another "
+                                f"{flag}") from None
 
 
 def list_runs(root: str) -> list[str]:

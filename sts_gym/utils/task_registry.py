@@ -22,6 +22,7 @@ from sts_gym.utils.cli import get_args
 from sts_gym.utils.configs import class_to_dict, json_default, train_cfg_to_rsl_rl
 from sts_gym.utils.devices import CPU_DEFAULT_NUM_ENVS
 from sts_gym.utils.distributed import DistInfo, configure_distributed, dist_info_from_env
+from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides, parse_override, update_cfg_from_args
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT, STS_GYM_ROOT_DIR, get_load_path
 from sts_gym.utils.seeding import set_seed
@@ -122,6 +123,10 @@ def _use_cpu_training_backend(env_cfg: Any, overrides: list[str]) -> None:
     env_cfg.sim.backend = wanted
 
 
+class UnknownTaskError(UserError, ValueError):
+    """A task name that no registered task has."""
+
+
 class TaskRegistry:
     """Maps task names to an env class and its default env/train configs."""
 
@@ -147,9 +152,9 @@ class TaskRegistry:
 
     def _check(self, name: str) -> None:
         if name not in self.task_classes:
-            raise ValueError(
-                f"Task {name!r} is not registered. Registered tasks: {self.task_names or 'none'}. "
-                "(Is the module that registers it imported, e.g. `import sts_gym.envs`?)"
+            raise UnknownTaskError(
+                f"unknown --task {name!r}; registered tasks: {', '.join(self.task_names) or 'none'} (a task of your "
+                "own is registered when the module that registers it is imported, e.g. `import sts_gym.envs`)"
             )
 
     def get_task_class(self, name: str) -> type:

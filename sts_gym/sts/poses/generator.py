@@ -50,6 +50,7 @@ from sts_gym.sts.poses.worker import (
     PoseWorker,
 )
 from sts_gym.utils.checkpoints import atomic_write
+from sts_gym.utils.errors import UserError
 from sts_gym.utils.progress import progress_bar
 
 __all__ = ["DEFAULT_POSES_PER_LANE", "DEFAULT_SEED", "SEAT_JITTER", "check_seat_heights", "default_lane_heights",
@@ -127,16 +128,21 @@ def _run_chunk(task):
     return hi, start, out, rejects
 
 
-def _infeasible(height: float, why: str) -> ValueError:
+class InfeasibleSeatError(UserError, ValueError):
+    """A seat height the robot cannot sit on; the message gives the feasible range."""
+
+
+def _infeasible(height: float, why: str) -> InfeasibleSeatError:
     lo, hi = FEASIBLE_SEAT_RANGE
-    return ValueError(
+    return InfeasibleSeatError(
         f"seat height {height:.4f} m: the robot cannot sit on it ({why}); feasible seat tops are "
         f"{lo:.2f}-{hi:.2f} m for this model (lane 0 = {LANE0_SEAT_TOP:.4f} m)"
     )
 
 
 def check_seat_heights(seat_heights, jitter: float = SEAT_JITTER, mjm_path=None, worker: PoseWorker | None = None):
-    """ValueError (with the feasible range) for heights the robot cannot sit on; returns the sphere-x bands."""
+    """InfeasibleSeatError (a ValueError, with the feasible range) for heights the robot cannot sit on; returns the
+    sphere-x bands."""
     heights = [float(h) for h in seat_heights]
     if not heights:
         raise ValueError("seat_heights is empty")

@@ -32,6 +32,7 @@ __all__ = [
     "PoseLibraryError",
     "default_library_path",
     "default_model_path",
+    "library_lanes",
     "load_model",
     "model_fingerprint",
     "read_library_file",
@@ -127,6 +128,11 @@ def read_library_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str
     if problem:
         raise PoseLibraryError(f"pose library {path} is corrupt: {problem}; {_REGEN_HINT}")
     return arrays, meta
+
+
+def library_lanes(path: str | Path) -> int:
+    """The number of lanes (chairs) of a pose-library file; PoseLibraryError if it cannot be read."""
+    return len(read_library_file(path)[1]["lane_heights"])
 
 
 def _outside(values: np.ndarray, plausible: tuple[float, float]) -> np.ndarray:
