@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ import torch
 
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils import render
+from sts_gym.utils.cli import exit_on_user_error
 from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
 
 # Run first in a fresh interpreter: makes libOSMesa and libEGL fail to load, as on a machine without them.
@@ -96,11 +98,44 @@ def test_a_backend_is_chosen_only_if_its_libraries_load(loadable, monkeypatch, g
 
 
 def test_the_users_mujoco_gl_wins(loadable, monkeypatch):
-    loadable()
+    loadable("EGL", "OpenGL")
     monkeypatch.setenv("MUJOCO_GL", "egl")
     assert render.select_gl_backend() == "egl"
     assert os.environ["PYOPENGL_PLATFORM"] == "egl"
     assert render.require_offscreen_gl(instead="pass --no-video") == "egl"
+
+
+@pytest.mark.parametrize("backend, fault", [
+    ("osmesa", "MUJOCO_GL=osmesa cannot render here: libOSMesa not found; install OSMesa"),
+    ("egl", "MUJOCO_GL=egl cannot render here: libEGL and libOpenGL or libGL not found; install OSMesa"),
+    ("glfw", "MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset)"),
+])
+def test_a_users_mujoco_gl_that_cannot_render_here_is_one_line(loadable, monkeypatch, backend, fault):
+    loadable()
+    monkeypatch.setenv("MUJOCO_GL", backend)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert render.select_gl_backend() == backend  # the user's choice stands
+    with pytest.raises(render.GLBackendError, match=rf"^{re.escape(fault)}.*; or pass --no-video$"):
+        render.require_offscreen_gl(instead="pass --no-video")
+
+
+def test_play_checks_the_users_mujoco_gl_before_the_rollout_and_the_exports(loadable, monkeypatch, tmp_path,
+                                                                            capsys):
+    """It used to fail only when the video was rendered, after the rollout, the exports written."""
+    from sts_gym.scripts import play as play_script
+    from sts_gym.utils.task_registry import task_registry
+
+    loadable()
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(task_registry, "build_env", lambda *a, **k: pytest.fail("an env was built"))
+    with pytest.raises(SystemExit) as e:
+        with exit_on_user_error():
+            play_script.play(play_script.parse_args(["--task=g1_sts", "--device", "cpu", "--out", str(tmp_path)]))
+    assert e.value.code == 2 and not list(tmp_path.iterdir())
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith("error: MUJOCO_GL=osmesa cannot render here: libOSMesa not found") and line.endswith(
+        "or pass --no-video")
 
 
 def test_library_loads_tells_a_present_library_from_a_missing_one():

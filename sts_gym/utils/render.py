@@ -64,7 +64,9 @@ def select_gl_backend() -> str | None:
 
 
 def require_offscreen_gl(instead: str) -> str:
-    """The GL backend `select_gl_backend` chose; GLBackendError naming the fix when it found none.
+    """The GL backend `select_gl_backend` chose, or the user's MUJOCO_GL, once it is seen to be usable here;
+    GLBackendError naming the fix when there is none, or when the user's names a backend whose libraries do not
+    load (EGL, OSMesa) or that has no display to open (GLFW). Called before a rollout that would render.
 
     ``instead`` says how to go on without rendering (e.g. "pass --no-video").
     """
@@ -72,6 +74,13 @@ def require_offscreen_gl(instead: str) -> str:
     if not backend:
         raise GLBackendError(f"no offscreen OpenGL for rendering: neither libOSMesa nor libEGL loads; {INSTALL_HINT}; "
                              f"or {instead}")
+    if backend in BACKEND_LIBRARIES and not backend_available(backend):
+        needs = " and ".join(" or ".join(f"lib{name}" for name in group) for group in BACKEND_LIBRARIES[backend])
+        raise GLBackendError(f"MUJOCO_GL={backend} cannot render here: {needs} not found; {INSTALL_HINT} (or unset "
+                             f"MUJOCO_GL to let the scripts pick one that loads); or {instead}")
+    if backend == "glfw" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise GLBackendError(f"MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset); set MUJOCO_GL to "
+                             f"egl or osmesa, or unset it; or {instead}")
     return backend
 
 
