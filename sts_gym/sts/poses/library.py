@@ -190,6 +190,50 @@ def _arrays_problem(arrays: dict[str, np.ndarray], num_lanes: int, nq: int) -> s
     return None
 
 
+QUATERNION_TOLERANCE = 1e-3  # |norm - 1| of a stored joint quaternion (float32 rows of unit quaternions)
+HEAD_TOLERANCE_M = 1e-3  # stored head height against forward kinematics of its row
+FK_SAMPLE_ROWS = 64  # rows per array whose head height is recomputed on load (evenly spread, first and last)
+
+
+def _rows_problem(arrays: dict[str, np.ndarray], mjm: mujoco.MjModel) -> str | None:
+    """What is wrong with the poses themselves for the robot ``mjm``, or None: in every row, each free or ball
+    joint's quaternion must be a unit one and the free joint's height plausible; in a sample of rows, the stored
+    head heights must be what forward kinematics of the row gives."""
+    free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
+    quats = [(mjm.joint(j).name, int(mjm.jnt_qposadr[j]) + (3 if mjm.jnt_type[j] == free else 0))
+             for j in range(mjm.njnt) if mjm.jnt_type[j] in (free, ball)]
+    roots = [int(mjm.jnt_qposadr[j]) + 2 for j in range(mjm.njnt) if mjm.jnt_type[j] == free]
+    for name in ("seated_qpos", "standing_qpos"):
+        q = np.asarray(arrays[name], dtype=np.float64)
+        for joint, adr in quats:
+            norm = np.linalg.norm(q[:, adr:adr + 4], axis=1)
+            bad = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_TOLERANCE)
+            if bad.size:
+                return (f"{name} holds a quaternion of norm {norm[bad[0]]:.3f} (joint {joint!r}) in pose {bad[0]} "
+                        f"({bad.size} poses in all), not a unit one")
+        for adr in roots:
+            out = _outside(q[:, adr], _PLAUSIBLE_HEAD)
+            if out.size:
+                return (f"{name} puts the robot's root {q[out[0], adr]:.3f} m up in pose {out[0]} ({out.size} poses "
+                        f"in all), outside the plausible {_PLAUSIBLE_HEAD[0]:.2f}-{_PLAUSIBLE_HEAD[1]:.2f} m")
+    head = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_SITE, "head")
+    if head < 0:
+        return None
+    d = mujoco.MjData(mjm)
+    for name, stored in (("seated_qpos", "head_height_seated"), ("standing_qpos", "head_height_standing")):
+        if stored not in arrays:
+            continue
+        q = arrays[name]
+        for i in np.unique(np.linspace(0, len(q) - 1, min(len(q), FK_SAMPLE_ROWS)).round().astype(int)):
+            d.qpos[:] = q[i]
+            mujoco.mj_kinematics(mjm, d)
+            fk = float(d.site_xpos[head, 2])
+            if abs(fk - float(arrays[stored][i])) > HEAD_TOLERANCE_M:
+                return (f"{stored} {float(arrays[stored][i]):.3f} m of pose {i} is not its row's: forward "
+                        f"kinematics of {name} puts the head {fk:.3f} m up")
+    return None
+
+
 class PoseLibrary:
     """The pose library on a torch device.
 
@@ -280,7 +324,7 @@ class PoseLibrary:
                 f"pose library {path} was made for another robot model (fingerprint {meta.get('model_fingerprint')}, "
                 f"nq {meta.get('nq')}; this model: {fp}, nq {mjm.nq}); {_REGEN_HINT}"
             )
-        problem = _arrays_problem(arrays, len(meta["lane_heights"]), mjm.nq)
+        problem = _arrays_problem(arrays, len(meta["lane_heights"]), mjm.nq) or _rows_problem(arrays, mjm)
         if problem:
             raise PoseLibraryError(f"pose library {path} is corrupt: {problem}; {_REGEN_HINT}")
         return cls.from_arrays({**arrays, "meta": meta}, device=device)
