@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import subprocess
+import sys
+import time
 from datetime import datetime
 
 import pytest
 import torch
 from test_utils import DummyEnv, EnvCfg, TrainCfg
 
-from sts_gym.utils.checkpoints import CheckpointError, atomic_write, read_checkpoint
+from sts_gym.utils.checkpoints import (CheckpointError, CheckpointUnreadableError, DiskFullError, atomic_write,
+                                      read_checkpoint, remove_stale_temporaries)
 from sts_gym.utils.cli import get_args
-from sts_gym.utils.run_folders import get_load_path
+from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR, get_load_path
 from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner, TimeBudget
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, write_run_configs
 
@@ -182,6 +187,81 @@ def test_nan_weights_are_an_error_naming_the_file_and_tensor(trained):
     with pytest.raises(CheckpointError, match=rf"^checkpoint {path} has NaN/inf weights \(actor mlp.0.weight, "
                                               r"critic mlp.0.bias\)"):
         trained.load(path)
+
+
+@pytest.mark.parametrize("failure, fault", [(PermissionError(13, "Permission denied"), "Permission denied"),
+                                            (MemoryError(), "out of memory")])
+def test_a_checkpoint_that_cannot_be_read_for_want_of_permission_or_memory_is_not_skipped(trained, tmp_path,
+                                                                                          monkeypatch, failure, fault):
+    """Only a damaged file is skipped for the previous one; this one may be whole: it is an error naming it."""
+    path = os.path.join(trained.logger.log_dir, "model_2.pt")
+    load = torch.load
+
+    def load_failing_for_model_2(f, *args, **kwargs):
+        if os.fspath(f) == path:
+            raise failure
+        return load(f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", load_failing_for_model_2)
+    with pytest.raises(CheckpointUnreadableError, match=rf"^checkpoint {path} .*{fault}") as e:
+        get_load_path(str(tmp_path / "dummy"))
+    assert "corrupt" not in str(e.value)
+
+
+KILLED_MID_SAVE = """
+import sys, time
+from sts_gym.utils.checkpoints import atomic_write
+with atomic_write(sys.argv[1]) as f:
+    f.write(b"half of a checkpoint")
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(600)
+"""
+
+
+def test_the_temporary_file_of_a_save_that_was_killed_is_removed(trained, tmp_path):
+    """By the next save into the folder, and by get_load_path; one still being written, or old-style and recent,
+    is kept."""
+    run = trained.logger.log_dir
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_MID_SAVE, os.path.join(run, "model_9.pt")],
+                            stdout=subprocess.PIPE, text=True, cwd=STS_GYM_ROOT_DIR,
+                            env={**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR})
+    try:
+        assert proc.stdout.readline().strip() == "writing"
+        proc.kill()
+        proc.wait(timeout=60)
+    finally:
+        proc.kill()
+    (left,) = [f for f in os.listdir(run) if f.endswith(".tmp")]
+    assert left.startswith(".model_9.pt.")
+    old_style = os.path.join(run, ".model_7.pt.0123abcd.tmp")  # a writer not named in it: removed when old
+    open(old_style, "wb").close()
+    with atomic_write(os.path.join(run, "notes.txt"), text=True) as f:
+        f.write("a live writer's temporary file stays")
+        live = [n for n in os.listdir(run) if n.startswith(".notes.txt.")]
+        get_load_path(str(tmp_path / "dummy"))
+        assert sorted(n for n in os.listdir(run) if n.endswith(".tmp")) == sorted([*live, ".model_7.pt.0123abcd.tmp"])
+    os.utime(old_style, (time.time() - 7200, time.time() - 7200))
+    assert remove_stale_temporaries(run) == [".model_7.pt.0123abcd.tmp"] and _no_temp_files(run)
+
+
+def test_a_report_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    """A failure while writing the Markdown (a full disk) leaves the old JSON and Markdown, which agree."""
+    from sts_gym.eval.result import write_report
+
+    js, md = write_report({"run": 1}, "| run 1 |", tmp_path, "evaluation")
+    fsync, calls = os.fsync, []
+
+    def full_on_the_second_file(fd):
+        calls.append(fd)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", full_on_the_second_file)
+    with pytest.raises(DiskFullError, match="No space left on device"):
+        write_report({"run": 2}, "| run 2 |", tmp_path, "evaluation")
+    assert json.loads(js.read_text()) == {"run": 1} and md.read_text() == "| run 1 |\n" and _no_temp_files(tmp_path)
 
 
 # --------------------------------------------------------------------------------------

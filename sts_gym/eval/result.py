@@ -16,6 +16,7 @@ from torch import Tensor
 from sts_gym.eval import metrics
 from sts_gym.eval.trials import (BALANCE_PARTS, FAILURE_CAUSES, FELL_AFTER_GATE, FELL_BEFORE_GATE, NEVER_REACHED_GATE,
                                  UNBALANCED, Protocol)
+from sts_gym.utils.checkpoints import write_texts_atomically
 
 SCHEMA = "sts_gym.evaluation/1"
 
@@ -178,10 +179,11 @@ def write_result(
 
 
 def write_report(data: dict, markdown: str, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
-    """`<out>/<stem>.json` (strict JSON: NaN/inf written as null) and `<out>/<stem>.md`."""
+    """`<out>/<stem>.json` (strict JSON: NaN/inf written as null) and `<out>/<stem>.md`, written together
+    atomically: a kill or a full disk never leaves a torn file, or one file of a new report beside the other of
+    an old one."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / f"{stem}.json", out / f"{stem}.md"
-    js.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False))
-    md.write_text(markdown + "\n")
+    write_texts_atomically({js: json.dumps(_json_safe(data), indent=2, allow_nan=False), md: markdown + "\n"})
     return js, md

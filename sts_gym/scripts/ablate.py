@@ -23,6 +23,7 @@ import sts_gym.envs  # noqa: F401  (registers the tasks)
 from sts_gym.eval import metrics
 from sts_gym.eval.evaluator import (add_protocol_args, check_lanes_exist, check_protocol_args, default_resets,
                                     evaluate, protocol_from_args)
+from sts_gym.utils.checkpoints import write_texts_atomically
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
 from sts_gym.utils.run_folders import (DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs,
                                       require_writable_folder)
@@ -127,8 +128,8 @@ def main(argv: list[str] | None = None) -> dict:
     table = metrics.markdown_table(rows)
     out.mkdir(parents=True, exist_ok=True)
     data = {"schema": "sts_gym.ablation/1", "variants": results, "table_markdown": table}
-    (out / "ablation.json").write_text(json.dumps(data, indent=2, allow_nan=False))
-    (out / "ablation.md").write_text(table + "\n")
+    write_texts_atomically({out / "ablation.json": json.dumps(data, indent=2, allow_nan=False),
+                            out / "ablation.md": table + "\n"})
     print(table)
     print(f"[ablate] wrote {out / 'ablation.json'} and {out / 'ablation.md'}")
     return data

@@ -9,7 +9,8 @@ import warnings
 from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.utils.checkpoints import CheckpointError, CheckpointNotFoundError, checkpoint_problem, load_checkpoint_file
+from sts_gym.utils.checkpoints import (CheckpointError, CheckpointNotFoundError, checkpoint_problem,
+                                      load_checkpoint_file, remove_stale_temporaries)
 from sts_gym.utils.errors import UserError
 
 STS_GYM_ROOT_DIR: str = STS_GYM_ROOT
@@ -89,6 +90,7 @@ def get_load_path(root: str, load_run: str | int | None = -1, checkpoint: int | 
     if load_run is None or load_run == "":
         load_run = -1
     run_dir = _run_to_search(root, load_run)
+    remove_stale_temporaries(run_dir)  # what a save that was killed left
     its = list_checkpoints(run_dir)
     if checkpoint is None or checkpoint == -1:
         if not its:
