@@ -12,6 +12,7 @@
 Importing this package does not import Warp; `make_sim("warp", ...)` does.
 """
 
+import sts_gym.utils.quiet_mujoco  # noqa: F401  (no MUJOCO_LOG.TXT in the working folder)
 from sts_gym.sim.factory import BACKENDS, check_backend, make_sim
 from sts_gym.sim.ids import body_id, geom_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.sim.interface import SimOptions, SimState, Simulator

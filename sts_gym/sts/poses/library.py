@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 import torch
 
+import sts_gym.utils.quiet_mujoco  # noqa: F401  (no MUJOCO_LOG.TXT in the working folder)
 from sts_gym import STS_GYM_ROOT
 from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE, H_STAND
 from sts_gym.utils.errors import UserError
