@@ -44,10 +44,9 @@ class _Checker:
     def __init__(self, mjm):
         self.m = copy.deepcopy(mjm)
         self.m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE  # seat moved via geom_pos (see generator)
-        rob = (self.m.geom_bodyid > 0) & ((self.m.geom_contype | self.m.geom_conaffinity) > 0)
-        self.ms = copy.deepcopy(self.m)
-        self.ms.geom_contype[rob] = 3  # self-collision on
-        self.ms.geom_conaffinity[rob] = 3
+        # The model's own collision bits let the robot collide with itself (an edit of geom_contype after
+        # compiling would not: MuJoCo filters body pairs by the compiled body_contype / body_conaffinity).
+        self.ms = self.m
         self.d, self.ds = mujoco.MjData(self.m), mujoco.MjData(self.ms)
         self.seat, self.floor = self.m.geom("seat").id, self.m.geom("floor").id
         self.pelvis = self.m.geom("pelvis_collision").id

@@ -3,8 +3,8 @@
   <compiler angle="radian" autolimits="true"/>
   <default>
     <geom condim="3" friction="0.9 0.02 0.01" solref="0.01 1" solimp="0.9 0.95 0.001"/>
-    <default class="col"><geom contype="2" conaffinity="1" group="2"/></default>
-    <default class="foot"><geom contype="2" conaffinity="1" group="2" friction="1.0 0.02 0.01"/></default>
+    <default class="col"><geom contype="2" conaffinity="3" group="2"/></default>
+    <default class="foot"><geom contype="2" conaffinity="3" group="2" friction="1.0 0.02 0.01"/></default>
     <default class="visual"><geom contype="0" conaffinity="0" group="1" mass="0" density="0"/></default>
     <site group="4"/>
   </default>
@@ -26,7 +26,8 @@
           <body name="left_hip_yaw_link" pos="0.025001 0 -0.12412" quat="1 0 0 0">
             <inertial pos="-0.057709 -0.010981 -0.15078" quat="0.6005979 0.15832 0.223482 0.7511809" mass="1.702" diaginertia="0.0077617 0.0071757 0.0016014"/>
             <joint name="left_hip_yaw_joint" axis="0 0 1" range="-2.7576 2.7576" armature="0.01017752" actuatorfrcrange="-88 88"/>
-            <geom name="left_thigh_collision" class="col" type="capsule" size="0.055 0.0761577" pos="-0.03 0 -0.1" quat="0.9795777 0 0.2010659 0" rgba="0.75 0.75 0.78 1"/>
+            <geom name="left_thigh_collision" class="col" type="capsule" size="0.037" fromto="0 0 -0.035 -0.017 0 -0.128" rgba="0.75 0.75 0.78 1"/>
+            <geom name="left_lower_thigh_collision" class="col" type="sphere" size="0.048" pos="-0.071 -0.006 -0.168" rgba="0.75 0.75 0.78 1"/>
             <body name="left_knee_link" pos="-0.078273 0.0021489 -0.17734" quat="0.9961787 0 0.0873386 0">
               <inertial pos="0.005457 0.003964 -0.12074" quat="0.9234179 -0.0327699 0.0158246 0.3820669" mass="1.932" diaginertia="0.0113804 0.0112778 0.0014646"/>
               <joint name="left_knee_joint" axis="0 1 0" range="-0.087267 2.8798" armature="0.025101925" actuatorfrcrange="-139 139"/>
@@ -68,7 +69,8 @@
           <body name="right_hip_yaw_link" pos="0.025001 0 -0.12412" quat="1 0 0 0">
             <inertial pos="-0.057709 0.010981 -0.15078" quat="0.7511809 0.223482 0.15832 0.6005979" mass="1.702" diaginertia="0.0077617 0.0071757 0.0016014"/>
             <joint name="right_hip_yaw_joint" axis="0 0 1" range="-2.7576 2.7576" armature="0.01017752" actuatorfrcrange="-88 88"/>
-            <geom name="right_thigh_collision" class="col" type="capsule" size="0.055 0.0761577" pos="-0.03 0 -0.1" quat="0.9795777 0 0.2010659 0" rgba="0.75 0.75 0.78 1"/>
+            <geom name="right_thigh_collision" class="col" type="capsule" size="0.037" fromto="0 0 -0.035 -0.017 0 -0.128" rgba="0.75 0.75 0.78 1"/>
+            <geom name="right_lower_thigh_collision" class="col" type="sphere" size="0.048" pos="-0.071 0.006 -0.168" rgba="0.75 0.75 0.78 1"/>
             <body name="right_knee_link" pos="-0.078273 -0.0021489 -0.17734" quat="0.9961787 0 0.0873386 0">
               <inertial pos="0.005457 -0.003964 -0.12074" quat="0.9234389 0.0345276 0.0116333 -0.382012" mass="1.932" diaginertia="0.011374 0.0112843 0.0014645"/>
               <joint name="right_knee_joint" axis="0 1 0" range="-0.087267 2.8798" armature="0.025101925" actuatorfrcrange="-139 139"/>
@@ -110,7 +112,8 @@
           <body name="torso_link" pos="0 0 0" quat="1 0 0 0">
             <inertial pos="0.0020316 0.0003397 0.184568" quat="0.9998026 -6.03e-05 0.0198256 0.0013199" mass="7.818" diaginertia="0.121847 0.109825 0.0273735"/>
             <joint name="waist_pitch_joint" axis="0 1 0" range="-0.52 0.52" armature="0.00721945" actuatorfrcrange="-50 50"/>
-            <geom name="torso_collision" class="col" type="capsule" size="0.09 0.06" pos="0.01 0 0.14" quat="0 1 0 0" rgba="0.30 0.30 0.34 1"/>
+            <geom name="torso_left_collision" class="col" type="capsule" size="0.073" fromto="0.006 0.029 0.0875 0.006 0.029 0.229" rgba="0.30 0.30 0.34 1"/>
+            <geom name="torso_right_collision" class="col" type="capsule" size="0.073" fromto="0.006 -0.029 0.0875 0.006 -0.029 0.229" rgba="0.30 0.30 0.34 1"/>
             <geom name="head_collision" class="col" type="sphere" size="0.06" pos="0 0 0.43" quat="1 0 0 0" rgba="0.30 0.30 0.34 1"/>
             <geom class="visual" type="box" size="0.05 0.09 0.11" pos="0.0 0 0.2" rgba="0.30 0.30 0.34 1"/>
             <site name="imu_in_torso" pos="-0.03959 -0.00224 0.14792" size="0.01" rgba="1 0.3 0.3 1"/>
@@ -126,7 +129,7 @@
                 <body name="left_shoulder_yaw_link" pos="0 0.00624 -0.1032" quat="1 0 0 0">
                   <inertial pos="0.010773 -0.002949 -0.072009" quat="0.7168787 -0.0964829 -0.0679942 0.6871337" mass="0.734" diaginertia="0.0010619 0.0010322 0.0004007"/>
                   <joint name="left_shoulder_yaw_joint" axis="0 0 1" range="-2.618 2.618" armature="0.003609725" actuatorfrcrange="-25 25"/>
-                  <geom name="left_shoulder_yaw_collision" class="col" type="capsule" size="0.035 0.065" pos="0 0 -0.015" quat="0 1 0 0" rgba="0.70 0.70 0.74 1"/>
+                  <geom name="left_shoulder_yaw_collision" class="col" type="capsule" size="0.031" fromto="0.005 -0.005 -0.085 0.005 -0.005 0.034" rgba="0.70 0.70 0.74 1"/>
                   <body name="left_elbow_link" pos="0.015783 0 -0.080518" quat="1 0 0 0">
                     <inertial pos="0.064956 0.004454 -0.010062" quat="0.5417652 0.6361323 0.3888212 0.3881292" mass="0.6" diaginertia="0.000443 0.0004216 0.0002594"/>
                     <joint name="left_elbow_joint" axis="0 1 0" range="-1.0472 2.0944" armature="0.003609725" actuatorfrcrange="-25 25"/>
@@ -142,7 +145,8 @@
                         <body name="left_wrist_yaw_link" pos="0.046 0 0" quat="1 0 0 0">
                           <inertial pos="0.0708244 0.0001917 0.0016174" quat="0.5105708 0.5262948 0.4680779 0.4931879" mass="0.254576" diaginertia="0.0006461 0.00056 0.0001476"/>
                           <joint name="left_wrist_yaw_joint" axis="0 0 1" range="-1.61443 1.61443" armature="0.00425" actuatorfrcrange="-5 5"/>
-                          <geom name="left_hand_collision" class="col" type="capsule" size="0.035 0.0412311" pos="0.11 -0.01 0" quat="0.7071068 -0.1714986 -0.6859943 0" rgba="0.70 0.70 0.74 1"/>
+                          <geom name="left_hand_collision" class="col" type="capsule" size="0.0236" fromto="0.0677 0.0048 -0.0118 0.1437 -0.0074 -0.0118" rgba="0.70 0.70 0.74 1"/>
+                          <geom name="left_hand_thumb_side_collision" class="col" type="capsule" size="0.0236" fromto="0.0677 0.0048 0.0243 0.1437 -0.0074 0.0243" rgba="0.70 0.70 0.74 1"/>
                           <site name="left_palm" pos="0.08 0 0" size="0.01" rgba="1 0.3 0.3 1"/>
                         </body>
                       </body>
@@ -162,7 +166,7 @@
                 <body name="right_shoulder_yaw_link" pos="0 -0.00624 -0.1032" quat="1 0 0 0">
                   <inertial pos="0.010773 0.002949 -0.072009" quat="0.6871337 -0.0679942 -0.0964829 0.7168787" mass="0.734" diaginertia="0.0010619 0.0010322 0.0004007"/>
                   <joint name="right_shoulder_yaw_joint" axis="0 0 1" range="-2.618 2.618" armature="0.003609725" actuatorfrcrange="-25 25"/>
-                  <geom name="right_shoulder_yaw_collision" class="col" type="capsule" size="0.035 0.065" pos="0 0 -0.015" quat="0 1 0 0" rgba="0.70 0.70 0.74 1"/>
+                  <geom name="right_shoulder_yaw_collision" class="col" type="capsule" size="0.031" fromto="0.005 0.005 -0.085 0.005 0.005 0.034" rgba="0.70 0.70 0.74 1"/>
                   <body name="right_elbow_link" pos="0.015783 0 -0.080518" quat="1 0 0 0">
                     <inertial pos="0.064956 -0.004454 -0.010062" quat="0.3881292 0.3888212 0.6361323 0.5417652" mass="0.6" diaginertia="0.000443 0.0004216 0.0002594"/>
                     <joint name="right_elbow_joint" axis="0 1 0" range="-1.0472 2.0944" armature="0.003609725" actuatorfrcrange="-25 25"/>
@@ -178,7 +182,8 @@
                         <body name="right_wrist_yaw_link" pos="0.046 0 0" quat="1 0 0 0">
                           <inertial pos="0.0708244 -0.0001917 0.0016174" quat="0.4931879 0.4680779 0.5262948 0.5105708" mass="0.254576" diaginertia="0.0006461 0.00056 0.0001476"/>
                           <joint name="right_wrist_yaw_joint" axis="0 0 1" range="-1.61443 1.61443" armature="0.00425" actuatorfrcrange="-5 5"/>
-                          <geom name="right_hand_collision" class="col" type="capsule" size="0.035 0.0412311" pos="0.11 0.01 0" quat="0.7071068 0.1714986 -0.6859943 0" rgba="0.70 0.70 0.74 1"/>
+                          <geom name="right_hand_collision" class="col" type="capsule" size="0.0236" fromto="0.0677 -0.0048 -0.0118 0.1437 0.0074 -0.0118" rgba="0.70 0.70 0.74 1"/>
+                          <geom name="right_hand_thumb_side_collision" class="col" type="capsule" size="0.0236" fromto="0.0677 -0.0048 0.0243 0.1437 0.0074 0.0243" rgba="0.70 0.70 0.74 1"/>
                           <site name="right_palm" pos="0.08 0 0" size="0.01" rgba="1 0.3 0.3 1"/>
                         </body>
                       </body>
@@ -193,9 +198,21 @@
     </body>
   </worldbody>
   <contact>
+    <!-- The pelvis sphere and the hip capsule overlap by 2-24 mm in every configuration, around the hip-pitch motor -->
+    <!-- between the two links (the hip-roll link is the pelvis's grandchild, which MuJoCo's parent-child filter -->
+    <!-- leaves colliding); the released meshes touch in 3-4% of random configurations and in no pose-library -->
+    <!-- reference. -->
     <exclude body1="pelvis" body2="left_hip_roll_link"/>
+    <!-- The pelvis sphere and the hip capsule overlap by 2-24 mm in every configuration, around the hip-pitch motor -->
+    <!-- between the two links (the hip-roll link is the pelvis's grandchild, which MuJoCo's parent-child filter -->
+    <!-- leaves colliding); the released meshes touch in 3-4% of random configurations and in no pose-library -->
+    <!-- reference. -->
     <exclude body1="pelvis" body2="right_hip_roll_link"/>
+    <!-- The forearm and wrist capsules overlap by 22 mm in every configuration, across the wrist-roll link between -->
+    <!-- them (which has no collision shape); the released meshes never touch. -->
     <exclude body1="left_elbow_link" body2="left_wrist_pitch_link"/>
+    <!-- The forearm and wrist capsules overlap by 22 mm in every configuration, across the wrist-roll link between -->
+    <!-- them (which has no collision shape); the released meshes never touch. -->
     <exclude body1="right_elbow_link" body2="right_wrist_pitch_link"/>
   </contact>
   <actuator>

@@ -3,23 +3,85 @@
     python resources/robots/g1/generate_mjcf.py [--figures ../shared/reference/g1_29dof_figures.json]
 
 The figures file (bodies, inertias, joint axes/ranges, torque limits, armature, collision primitives, sites, PD
-gains) is the only input; the XML files next to this script are its output and are committed, so users never
-need the figures. Rerun after changing the figures or the modelling choices below.
+gains) is the only input besides the modelling choices below (the collision bits, the collision shapes fitted to
+the paper's released meshes where links meet, which replace the figures' on those bodies, and the self-collision
+excludes, which replace the figures' contact_excludes); the XML files next to this script are its output and are
+committed, so users never need the figures. Rerun after changing the figures or the modelling choices below.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_FIGURES = HERE.parents[2].parent / "shared" / "reference" / "g1_29dof_figures.json"
 
-# Collision bits: the robot collides with the floor and the seat, not with itself (self-contact is checked
-# separately by the pose-library generator, and leaving it out of the rollout keeps contacts per world low).
-ROBOT_BITS = 'contype="2" conaffinity="1"'
+# Collision bits: the robot's geoms carry bit 2 and accept bits 1 (the floor and the seat) and 2 (the robot), so
+# they collide with the world and with each other; the floor and the seat carry bit 1 and accept bit 2, so they do
+# not collide with each other. MuJoCo leaves out parent-child pairs and the <exclude>s below.
+ROBOT_BITS = 'contype="2" conaffinity="3"'
 WORLD_BITS = 'contype="1" conaffinity="2"'
+
+# Collision shapes where links meet, fitted to the link meshes of the paper's released model (g1_smooth.xml and its
+# STL files: torso_link_rev_1_0, left_hip_yaw_link, left_shoulder_yaw_link, and left_rubber_hand, the hand the
+# released model draws; the right links are their mirror images), each list in place of the figures' primitive of
+# that name. Fitted to the meshes' cross-sections (extents along the two other axes at sampled heights along the
+# link; tests/test_collision_shapes.py holds the measured extents and checks these against them): capsules (fromto
+# = the two ends of the axis, in the body frame of the left link; the right link's is mirrored in y) and spheres,
+# the cheapest shapes in MuJoCo and MuJoCo Warp.
+def _capsule(name: str, radius: float, end1: tuple, end2: tuple) -> dict:
+    return {"name": name, "type": "capsule", "size": radius, "fromto": (*end1, *end2)}
+
+
+def _sphere(name: str, radius: float, centre: tuple) -> dict:
+    return {"name": name, "type": "sphere", "size": radius, "pos": centre}
+
+
+FITTED_COLLISION_GEOMS: dict[str, list[dict]] = {
+    # Two upright capsules side by side: the chest is wider (half-width 0.096-0.107 m) than deep (x -0.066 to
+    # 0.083), which one capsule cannot be (the figures' one was 0.09 m wide and 0.18 m deep).
+    "torso_collision": [
+        _capsule("torso_left_collision", 0.073, (0.006, 0.029, 0.0875), (0.006, 0.029, 0.229)),
+        _capsule("torso_right_collision", 0.073, (0.006, -0.029, 0.0875), (0.006, -0.029, 0.229)),
+    ],
+    # The thigh: a slim column (the mesh is 0.07-0.08 m across, the figures' capsule 0.11 m) and the knee motor's
+    # housing behind its lower end. Both names hold "thigh_collision", the pose-library generator's name for the
+    # thigh geoms that may rest on the seat.
+    "left_thigh_collision": [
+        _capsule("left_thigh_collision", 0.037, (0.0, 0.0, -0.035), (-0.017, 0.0, -0.128)),
+        _sphere("left_lower_thigh_collision", 0.048, (-0.071, -0.006, -0.168)),
+    ],
+    # The upper arm with the elbow motor at its lower end; its top reaches the shoulder-roll housing above the link.
+    "left_shoulder_yaw_collision": [
+        _capsule("left_shoulder_yaw_collision", 0.031, (0.005, -0.005, -0.085), (0.005, -0.005, 0.034)),
+    ],
+    # The hand is flat (0.03 m thick, 0.08 m wide across the fingers): two capsules side by side in its plane,
+    # curling towards -y at the finger tips as the mesh does.
+    "left_hand_collision": [
+        _capsule("left_hand_collision", 0.0236, (0.0677, 0.0048, -0.0118), (0.1437, -0.0074, -0.0118)),
+        _capsule("left_hand_thumb_side_collision", 0.0236, (0.0677, 0.0048, 0.0243), (0.1437, -0.0074, 0.0243)),
+    ],
+}
+
+# Body pairs whose collision shapes never collide, each with why: pairs whose shapes overlap within the robot's own
+# range of motion where the real links do not touch (MuJoCo already leaves out parent-child pairs). Found by
+# sweep_self_collision.py over the pose library's seated and standing references and 2000 random joint
+# configurations, against the paper's released meshes; tests/test_self_collision.py checks that each still overlaps
+# in every configuration and that no other pair touches in the zero pose.
+_PELVIS_HIP_WHY = (
+    "The pelvis sphere and the hip capsule overlap by 2-24 mm in every configuration, around the hip-pitch motor "
+    "between the two links (the hip-roll link is the pelvis's grandchild, which MuJoCo's parent-child filter leaves "
+    "colliding); the released meshes touch in 3-4% of random configurations and in no pose-library reference.")
+_ELBOW_WRIST_WHY = (
+    "The forearm and wrist capsules overlap by 22 mm in every configuration, across the wrist-roll link between "
+    "them (which has no collision shape); the released meshes never touch.")
+SELF_COLLISION_EXCLUDES = [
+    *((("pelvis", f"{side}_hip_roll_link"), _PELVIS_HIP_WHY) for side in ("left", "right")),
+    *(((f"{side}_elbow_link", f"{side}_wrist_pitch_link"), _ELBOW_WRIST_WHY) for side in ("left", "right")),
+]
 
 # Sole of the foot (ankle-roll-link frame): the foot capsules span x in [-0.064, 0.142], y in [-0.037, 0.037],
 # and their bottom is at z = -0.035. The four touch zones split the sole into quadrants around (x_mid, y_mid);
@@ -49,6 +111,24 @@ PALETTE = {
 
 def _f(values) -> str:
     return " ".join(f"{v:.9g}" for v in values)
+
+
+def fitted_geoms(figures_geom: str) -> list[dict] | None:
+    """FITTED_COLLISION_GEOMS' geoms in place of the figures' geom of that name (a right link's mirrored from the
+    left one's), or None."""
+    if figures_geom in FITTED_COLLISION_GEOMS:
+        return FITTED_COLLISION_GEOMS[figures_geom]
+    left = "left_" + figures_geom.removeprefix("right_")
+    if not figures_geom.startswith("right_") or left not in FITTED_COLLISION_GEOMS:
+        return None
+    mirrored = []
+    for g in FITTED_COLLISION_GEOMS[left]:
+        m = dict(g, name="right_" + g["name"].removeprefix("left_"))
+        for key in ("fromto", "pos"):
+            if key in g:
+                m[key] = tuple(0.0 - v if i % 3 == 1 else v for i, v in enumerate(g[key]))
+        mirrored.append(m)
+    return mirrored
 
 
 def joint_kind(name: str) -> str:
@@ -123,6 +203,13 @@ class G1Writer:
         colour = _colour(name)
         geoms = self.geoms_of.get(name, [])
         for g in geoms:
+            fitted = fitted_geoms(g["name"])
+            for f in fitted or []:
+                place = f'fromto="{_f(f["fromto"])}"' if "fromto" in f else f'pos="{_f(f["pos"])}"'
+                lines.append(f'{ind}  <geom name="{f["name"]}" class="col" type="{f["type"]}" size="{f["size"]:.9g}" '
+                             f'{place} rgba="{colour}"/>')
+            if fitted is not None:
+                continue
             size = [s for s in g["size"] if s > 0]
             cls = "foot" if "foot" in g["name"] else "col"
             lines.append(
@@ -171,7 +258,10 @@ class G1Writer:
         body_lines = []
         for b in self.children["world"]:
             body_lines += self.body_xml(b, 2)
-        excludes = [f'    <exclude body1="{e["body1"]}" body2="{e["body2"]}"/>' for e in f["contact_excludes"]]
+        excludes = []
+        for (body1, body2), why in SELF_COLLISION_EXCLUDES:
+            excludes += [f"    <!-- {line} -->" for line in textwrap.wrap(why, 108)]
+            excludes.append(f'    <exclude body1="{body1}" body2="{body2}"/>')
         actuators = []
         for name in f["joint_order"]:
             kp, kd = self.gains[name]

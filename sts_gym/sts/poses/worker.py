@@ -6,7 +6,6 @@ seated poses, a 0.5 s settle under the PD hold; every check runs on the pose as 
 
 from __future__ import annotations
 
-import copy
 import math
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from sts_gym.robots.self_collision import robot_self_collides
 from sts_gym.sts.poses.library import load_model
 from sts_gym.sts.poses.randomise import (
     FOOT_DX,
@@ -106,13 +106,14 @@ class PoseWorker:
         # so the midphase is off in our copies (the model is small: the broadphase alone is cheap).
         m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
         self.d = mujoco.MjData(m)
-        # Self-collision variant: robot geoms collide with each other too (parent/child filter and <exclude>s
-        # still apply); robot-world bits are unchanged in effect.
-        self.ms = copy.deepcopy(m)
-        rob = (self.ms.geom_bodyid > 0) & ((self.ms.geom_contype | self.ms.geom_conaffinity) > 0)
-        self.ms.geom_contype[rob] = 3
-        self.ms.geom_conaffinity[rob] = 3
-        self.ds = mujoco.MjData(self.ms)
+        # The static checks see robot-robot contacts through the model's own collision bits, <exclude>s and
+        # parent-child filter, on their own data. The model file must let the robot collide with itself: MuJoCo
+        # filters body pairs by bits compiled into body_contype / body_conaffinity, which editing geom_contype
+        # after compiling does not change.
+        if not robot_self_collides(m):
+            raise ValueError(f"{mjm_path or 'the G1 scene'}: the robot's geoms do not collide with each other, so the "
+                             "pose checks could not see self-collision; set the collision bits in the model file")
+        self.ms, self.ds = m, mujoco.MjData(m)
 
         self.seat = m.geom("seat").id
         self.floor = m.geom("floor").id
@@ -195,7 +196,7 @@ class PoseWorker:
 
     # ---------------------------------------------------------------------------------------------------------
     def _contacts(self, q: np.ndarray, seat: float):
-        """Contacts of pose q in the self-collision model: a list of (geom1, geom2, dist)."""
+        """Contacts of pose q, robot-robot ones included: a list of (geom1, geom2, dist)."""
         ms, ds = self.ms, self.ds
         _set_seat(ms, self.seat, seat)
         ds.qpos[:] = q
