@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -58,6 +59,25 @@ def test_joint_friction_is_the_released_models_and_can_be_switched_off(env):
     cfg.control.joint_frictionloss = -1.0
     with pytest.raises(ValueError, match="joint_frictionloss must be >= 0"):
         _ModelOnly(cfg).load_model()
+
+
+def test_constraint_scaling_is_that_of_the_simulated_armature():
+    """The armature set on the compiled model (cfg.control.joint_armature) is also the one MuJoCo scales the
+    constraints with (dof_invweight0, body_invweight0) and the solver's tolerance by (stat.meaninertia): as if
+    the model file had been compiled with it."""
+    cfg, _ = task_registry.get_cfgs("g1_sts")
+    loader = _ModelOnly(cfg)
+    mjm = loader.load_model()
+    spec = mujoco.MjSpec.from_file(str(loader.scene_path()))
+    for name in cfg.asset.joint_names:
+        spec.joint(name).armature = cfg.control.joint_armature
+    compiled = spec.compile()
+    as_file = mujoco.MjModel.from_xml_path(str(loader.scene_path()))
+    assert np.abs(as_file.dof_invweight0 - compiled.dof_invweight0).max() > 0.1 * compiled.dof_invweight0.max()
+    for field in ("dof_invweight0", "body_invweight0", "dof_M0", "actuator_acc0"):
+        np.testing.assert_allclose(getattr(mjm, field), getattr(compiled, field), rtol=1e-9, atol=1e-12,
+                                   err_msg=field)
+    assert mjm.stat.meaninertia == pytest.approx(compiled.stat.meaninertia, rel=1e-12)
 
 
 def test_the_papers_gains_hold_every_leg_joint_at_the_beta_floor(env, holding_need):

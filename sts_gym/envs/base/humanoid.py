@@ -153,6 +153,13 @@ class Humanoid(BaseTask):
                 if not value >= 0:
                     raise ValueError(f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}")
                 getattr(mjm, field)[dofs] = float(value)
+        if getattr(ctrl, "joint_armature", None) is not None:
+            # The compiler derived the constraint scaling (dof_invweight0, body_invweight0: the regularisation of
+            # contacts and joint limits) and the joint-space inertia at qpos0 (dof_M0) from the file's armature:
+            # recompute them for the armature simulated. mj_setConst leaves stat.meaninertia (the solver's
+            # tolerance scale), which the compiler sets to the mean of dof_M0.
+            mujoco.mj_setConst(mjm, mujoco.MjData(mjm))
+            mjm.stat.meaninertia = float(mjm.dof_M0.mean())
 
     def _init_indices(self) -> None:
         mjm, a, dev = self.mj_model, self.cfg.asset, self.device
