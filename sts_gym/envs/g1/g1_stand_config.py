@@ -77,8 +77,12 @@ class G1StandCfg(HumanoidCfg):
             power = RewardTerm(-2.5e-4)  # sum |tau qdot|, W
 
     class sim(HumanoidCfg.sim):
+        # Contact buffers, the robot's contacts with itself included. nconmax: contacts per world in the pool that
+        # MuJoCo Warp shares out over all worlds. njmax: constraint rows per world, enough for a world holding
+        # nconmax contacts (4 rows each, pyramidal cones) beside a friction-loss row and a limit row for each of
+        # the 29 joints: 29 + 29 + 4 x 48 = 250.
         nconmax = 48
-        njmax = 192
+        njmax = 256
 
 
 class G1StandCfgPPO(HumanoidCfgPPO):

@@ -190,8 +190,12 @@ class G1StsCfg(HumanoidCfg):
             com_velocity = RewardTerm(1.0, stage="standing", params={"k": 5.0})
 
     class sim(HumanoidCfg.sim):
+        # Contact buffers, the robot's contacts with itself included. nconmax: contacts per world in the pool that
+        # MuJoCo Warp shares out over all worlds. njmax: constraint rows per world, enough for a world holding
+        # nconmax contacts (4 rows each, pyramidal cones) beside a friction-loss row and a limit row for each of
+        # the 29 joints: 29 + 29 + 4 x 48 = 250.
         nconmax = 48
-        njmax = 192
+        njmax = 256
         # The support-hull centroid as one Warp kernel launch instead of ~190 small torch ops per step
         # (sts_gym/sts/cop_warp.py; identical results, tests/test_cop_warp.py). False: the torch reference.
         fused_support_hull = True
