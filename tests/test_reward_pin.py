@@ -2,7 +2,8 @@
 reward terms became one spec each (RewardTerm). A change to any weight, stage, coefficient or term function, or
 to the return scaler, moves these numbers. They were taken before g1_sts doubled the waist pitch's action scale
 and turned `pelvis_pitch` and `action_excess` on, and before `pose` went from 2 to 4: the test sets those back, so
-it still pins every other term (`action_excess` has its own test)."""
+it still pins every other term (`action_excess` has its own test). The physics is part of the trajectory: these
+are the sums on the G1 model that collides with itself, with the armature's constants recomputed."""
 
 from __future__ import annotations
 
@@ -16,29 +17,29 @@ from sts_gym.utils.task_registry import task_registry
 # 2 envs x 20 steps, seed 3, actions 0.5 * randn (torch generator seed 0); env 1 starts from its standing
 # reference. Summed over envs and steps, in float64; the reward scaler (normalize = True) is on.
 PINNED_TERMS = {
-    "ankle_flat": 26.344677418470383,
+    "ankle_flat": 26.281928718090057,
     "anti_brace": 0.0,
-    "com_velocity": 19.824774384498596,
-    "cop_centring": 22.212640464305878,
-    "foot_contact": 37.18629336357117,
-    "head_height_rise": 13.031605780124664,
-    "head_height_stand": 119.30018281936646,
-    "pitch_damp": 14.958483897149563,
-    "pitch_rate": 0.33727130672195926,
-    "pose": 33.1157488822937,
-    "progress": 0.18943548202514648,
-    "roll": 39.84577441215515,
-    "smoothness": -38.63808989524841,
-    "spin": 39.038923382759094,
+    "com_velocity": 19.83163994550705,
+    "cop_centring": 21.27419126033783,
+    "foot_contact": 37.0796902179718,
+    "head_height_rise": 13.002197802066803,
+    "head_height_stand": 119.30040693283081,
+    "pitch_damp": 14.720126383006573,
+    "pitch_rate": 0.31850642203335156,
+    "pose": 33.05694353580475,
+    "progress": 0.0367283821105957,
+    "roll": 39.844685554504395,
+    "smoothness": -38.63687315583229,
+    "spin": 39.04783171415329,
     "survival": 20.0,
-    "symmetry": 31.376311004161835,
-    "torso_pitch": 78.44075298309326,
-    "waist_yaw": 39.99804210662842,
-    "zmp": 79.00195121765137,
+    "symmetry": 31.377647042274475,
+    "torso_pitch": 78.27043795585632,
+    "waist_yaw": 39.99808830022812,
+    "zmp": 78.80991291999817,
 }
-PINNED_REWARD = [3.5636284798383713, 11.925633981823921]  # per env, after the scaler
-PINNED_SCALER_VAR = 13832.669392151669
-PINNED_QPOS_ABS_SUM = 19.64828757257783
+PINNED_REWARD = [3.5425682440400124, 11.914457768201828]  # per env, after the scaler
+PINNED_SCALER_VAR = 13821.273240268087
+PINNED_QPOS_ABS_SUM = 19.64981701958459
 TOL = dict(rel=1e-6, abs=1e-6)
 
 
