@@ -41,8 +41,9 @@ class G1StsCfg(HumanoidCfg):
         # from 0.32 to 0.62 (16 CPU trials; README).
         target_limit_margin = 0.02
         # Not the paper's 0.03: at beta 0.6 the waist pitch holds 200 x 0.03 x 0.6 = 3.6 N m, and an upright torso
-        # over an upright pelvis needs a median 6.1 N m there (holding_torques, 16 standing references), so the
-        # policy rested the waist on its forward stop and tilted the pelvis back 0.53 rad (README). 0.06: 7.2 N m.
+        # over an upright pelvis needs 5.1 N m (median; 90th percentile 7.4, largest 8.3) at 48 standing references
+        # (holding_torques), so a policy rests the waist on its forward stop and tilts the pelvis back. 0.06 holds
+        # 7.2 N m at beta 0.6 (8.4 at 0.7), short of 15% of those references; 0.08 would hold 9.6 N m, above all.
         action_scale_by_joint = {"waist_pitch_joint": 0.06}
 
     class termination(HumanoidCfg.termination):
