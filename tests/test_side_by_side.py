@@ -57,6 +57,8 @@ def test_a_bad_override_says_what_is_wrong(text, message):
     ("curriculum.mode=5", r"curriculum\.mode takes a quoted string \(now 'per_env'\), got 5$"),
     ("curriculum.mode='gobal'", r"curriculum\.mode must be one of the curriculum modes \(per_env, global\), "
                                 r"got 'gobal'$"),
+    ("curriculum.final_condition_share=1.5", r"curriculum\.final_condition_share must be a share in \[0, 1\] "
+                                             r"of the episodes, got 1\.5$"),
     ("sim.backend='foo'", r"sim\.backend must be one of the simulator backends \(warp, mujoco\), got 'foo'$"),
     ("sim.substeps=0", r"sim\.substeps must be an integer >= 1, got 0$"),
     ("sim.substeps=2.5", r"sim\.substeps takes an integer \(now 10\), got 2\.5$"),

@@ -154,6 +154,7 @@ FIELD_RULES: dict[str, FieldRule] = {
     "sim.train_backend_cpu": FieldRule(_choices(_backends), "None or one of the simulator backends (warp, mujoco)",
                                        kinds=(str, _NONE)),
     "curriculum.mode": FieldRule(_choices(_curriculum_modes), "one of the curriculum modes (per_env, global)"),
+    "curriculum.final_condition_share": FieldRule(lambda v: 0 <= v <= 1, "a share in [0, 1] of the episodes"),
     "control.clip_actions": FieldRule(_positive, "a bound > 0"),
     "train.seed": _SEED,
     "train.runner.max_iterations": FieldRule(_positive, "an integer >= 1"),
