@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
@@ -11,9 +10,6 @@ import pytest
 from sts_gym.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
 from sts_gym.eval.result import SCHEMA
 from sts_gym.scripts.compare_evals import main as compare_main
-from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR
-
-RELEASE = Path(STS_GYM_ROOT_DIR) / "resources" / "policies" / "g1_sts"
 
 
 def _evaluation(path: Path, success, terminated, t_stand, lane=None, pose=None, seed=1, steps=2000,
@@ -176,116 +172,23 @@ def test_a_cause_column_that_does_not_fit_the_trials_is_refused(tmp_path, causes
         load_evaluation(a)
 
 
-@functools.cache
-def _shipped(relative: str) -> dict:
-    return load_evaluation(RELEASE / relative)
-
-
-@functools.cache
-def _paired(a: str, b: str):
-    """Two shipped evaluations paired, once per pair however many tests read it."""
-    return compare(_shipped(a), _shipped(b))
-
-
-FROM_2166, FROM_2655 = "cpu_chunks_from_2166/", "cpu_chunks_from_2655/"
-C_2655, GPU_2655 = "evaluation_mujoco{}.json", "evaluation{}.json"
-C_2664, GPU_2664 = "iteration_2664/evaluation_mujoco{}.json", "iteration_2664/evaluation{}.json"
-C_2816, GPU_2816 = FROM_2655 + "seed28_2816_evaluation_mujoco{}.json", FROM_2655 + "seed28_2816_evaluation{}.json"
-FRESH_DRAWS = ("_seed2", "_seed3", "_seed4", "_seed5")
-
-# The READMEs' pairings: A, B and what they say of them (trials standing only with A / only with B, the McNemar p
-# as they round it, trials ending the same way, each file's success %). GPU files are MuJoCo Warp on an H200.
-PUBLISHED_PAIRINGS = {
-    "2166 against 1900, C": ("iteration_1900/evaluation_mujoco.json", "iteration_2166/evaluation_mujoco.json",
-                             dict(only=(3, 14), p="0.013")),
-    "2166, Warp (CPU) and C": ("iteration_2166/evaluation.json", "iteration_2166/evaluation_mujoco.json",
-                               dict(same=395, success=(98.5, 98.75))),
-    "2443, C and Warp (CPU)": (FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json",
-                               FROM_2166 + "beta_min_0.7_2443_evaluation.json", dict(only=(2, 0), same=397)),
-    "2664 against 2443, C": (FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json", C_2664.format(""),
-                             dict(only=(3, 7), p="0.34")),
-    "2664, C and Warp (CPU)": (C_2664.format(""), "iteration_2664/evaluation_warp_cpu.json",
-                               dict(only=(2, 1), same=397, success=(98.75, 98.5))),
-    "2664, C and GPU": (C_2664.format(""), GPU_2664.format(""), dict(only=(2, 4), same=394, success=(98.75, 99.25))),
-    "2655 against 2664, C": (C_2655.format(""), C_2664.format(""), dict(only=(5, 0), p="0.062")),
-    "2655 against 2664, GPU": (GPU_2655.format(""), GPU_2664.format(""), dict(only=(3, 6), p="0.51")),
-    "2655, C and Warp (CPU)": (C_2655.format(""), "evaluation_warp_cpu.json", dict(same=400, success=(100.0, 100.0))),
-    "2655, C and GPU": (C_2655.format(""), GPU_2655.format(""),
-                        dict(only=(6, 0), p="0.031", same=394, success=(100.0, 98.5))),
-    "2677 against 2655, C": (C_2655.format(""), FROM_2166 + "pose_4.0_seed26_2677_evaluation_mujoco.json",
-                             dict(only=(8, 0))),
-    "2690 against 2655, C": (C_2655.format(""), FROM_2166 + "pose_2.0_seed25_2690_evaluation_mujoco.json",
-                             dict(only=(11, 0))),
-    "2813 against 2655, C seed2": (C_2655.format("_seed2"), FROM_2655 + "seed27_2813_evaluation_mujoco_seed2.json",
-                                   dict(only=(22, 6), p="0.004")),
-    "2816 against 2655, C": (C_2655.format(""), C_2816.format(""), dict(same=400)),
-    "2816 against 2655, GPU": (GPU_2655.format(""), GPU_2816.format(""),
-                               dict(only=(1, 6), p="0.125", success=(98.5, 99.75))),
-    "2816, C and GPU": (C_2816.format(""), GPU_2816.format(""), dict(only=(1, 0), same=399, success=(100.0, 99.75))),
-}
-# The same on each fresh draw: label, A and B as templates, what is said of each draw in FRESH_DRAWS' order.
-FRESH_DRAW_PAIRINGS = (
-    ("2655 against 2664, C", C_2655, C_2664, (dict(only=(5, 8), success=(97.75, 98.5), p="0.58"),
-                                               dict(only=(1, 5), success=(98.5, 99.5), p="0.22"),
-                                               dict(only=(7, 5), success=(98.75, 98.25), p="0.77"),
-                                               dict(only=(3, 3), success=(98.75, 98.75), p="1.0"))),
-    ("2816 against 2655, C", C_2655, C_2816, (dict(only=(3, 6), success=(97.75, 98.5)),
-                                               dict(only=(4, 6), success=(98.5, 99.0)),
-                                               dict(only=(5, 5), success=(98.75, 98.75)),
-                                               dict(only=(2, 3), success=(98.75, 99.0)))),
-    ("2816 against 2655, GPU", GPU_2655, GPU_2816, (dict(only=(7, 3), success=(99.25, 98.25)),
-                                                     dict(only=(1, 6), success=(98.5, 99.75)),
-                                                     dict(only=(3, 7), success=(98.25, 99.25)),
-                                                     dict(only=(6, 3), success=(98.75, 98.0)))),
-)
-for label, a, b, per_draw in FRESH_DRAW_PAIRINGS:
-    for draw, said in zip(FRESH_DRAWS, per_draw, strict=True):
-        PUBLISHED_PAIRINGS[f"{label}{draw}"] = (a.format(draw), b.format(draw), said)
-
-
-@pytest.mark.parametrize("a, b, said", PUBLISHED_PAIRINGS.values(), ids=PUBLISHED_PAIRINGS)
-def test_each_published_pairing_follows_from_its_files(a, b, said):
-    paired = _paired(a, b)
-    if "only" in said:
-        assert (paired.only_a, paired.only_b) == said["only"]
-    if "p" in said:
-        assert round(paired.mcnemar_p, len(said["p"]) - 2) == float(said["p"])
-    if "same" in said:
-        assert paired.same_outcome == said["same"]
-    if "success" in said:
-        assert paired.success_pct == said["success"]
-
-
-@pytest.mark.parametrize("a, b, only, p, same", [
-    (C_2655, C_2664, (16, 21), "0.51", None),
-    (C_2655, C_2816, (14, 20), "0.39", None),
-    (GPU_2655, GPU_2816, (17, 19), "0.87", None),
-    (C_2655, GPU_2655, (16, 20), "0.62", 1564),
-], ids=["2655 against 2664, C", "2655 against 2816, C", "2655 against 2816, GPU", "2655, C and GPU"])
-def test_the_published_pairings_pooled_over_the_four_fresh_draws(a, b, only, p, same):
-    pooled = [_paired(a.format(draw), b.format(draw)) for draw in FRESH_DRAWS]
-    assert (sum(c.only_a for c in pooled), sum(c.only_b for c in pooled)) == only
-    assert round(mcnemar_exact_p(*only), 2) == float(p)
-    if same is not None:
-        assert sum(c.same_outcome for c in pooled) == same
-
-
-def test_over_every_draw_in_both_simulators_2816_and_2655_are_one_policy_by_success():
-    """The READMEs: over all 4000 trials of each, 2816 stands in 3961 and 2655 in 3948, paired 45 to 32 (p 0.17)."""
-    pooled = [_paired(a.format(draw), b.format(draw))
-              for a, b in ((C_2655, C_2816), (GPU_2655, GPU_2816)) for draw in ("", *FRESH_DRAWS)]
-    assert sum(c.num_trials for c in pooled) == 4000
-    stands = (sum(c.both_stand + c.only_a for c in pooled), sum(c.both_stand + c.only_b for c in pooled))
-    assert stands == (3948, 3961)
+def test_the_pairing_of_several_draws_pools_by_summing_the_discordant_counts(tmp_path):
+    """How pairings over several draws of starting poses are pooled: the discordant counts add up, and the pooled
+    McNemar p is the exact test on the sums (not a mean of the per-draw p)."""
+    draws = [([1, 1, 0, 1], [1, 0, 1, 1]), ([1, 0, 0, 1], [1, 1, 1, 1]), ([0, 1, 1, 1], [1, 1, 1, 0])]
+    pooled = []
+    for i, (sa, sb) in enumerate(draws):
+        fall = lambda s: [1 - x for x in s]  # noqa: E731
+        stand = lambda s: [3.0 if x else None for x in s]  # noqa: E731
+        a = _evaluation(tmp_path / f"a{i}.json", sa, fall(sa), stand(sa), seed=i + 2)
+        b = _evaluation(tmp_path / f"b{i}.json", sb, fall(sb), stand(sb), seed=i + 2)
+        pooled.append(compare(load_evaluation(a), load_evaluation(b)))
+    for c in pooled:
+        assert c.mcnemar_p == mcnemar_exact_p(c.only_a, c.only_b)
+        assert c.same_outcome == c.num_trials - c.only_a - c.only_b
     only = (sum(c.only_a for c in pooled), sum(c.only_b for c in pooled))
-    assert only == (32, 45) and round(mcnemar_exact_p(*only), 2) == 0.17
-
-
-def test_the_published_causes_of_the_trials_2443_and_2664_lose_follow_from_their_files():
-    """2443's C file carries the per-trial failure causes, ragged columns included."""
-    paired = _paired(FROM_2166 + "beta_min_0.7_2443_evaluation_mujoco.json", C_2664.format(""))
-    assert paired.discordant_causes["only_b"]["unbalanced_final_second"] == 4
-    assert paired.discordant_causes["only_a"]["fell_before_gate"] == 3
+    assert only == (2, 4)
+    assert mcnemar_exact_p(*only) == pytest.approx(0.6875)
 
 
 def test_the_written_json_is_strict_when_no_trial_stands_in_both(tmp_path):

@@ -2,7 +2,7 @@
 paper's own training curves.
 
     python sts_gym/scripts/plot_curriculum.py --curves per_env=resources/policies/g1_sts/training_curves.csv \\
-        --curves global_gate=resources/policies/g1_sts/side_by_side/global_gate_curves.csv --out curriculum.png
+        --curves global_gate=<side_by_side run>/global_gate_curves.csv --out curriculum.png
 
 Each CSV is a run's per-iteration curves (side_by_side.py writes them; sts_gym.utils.curves.write_curves_csv makes
 one from any run folder). The paper's curves are the two runs read off its public TensorBoard files (SB3 PPO on
