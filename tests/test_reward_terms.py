@@ -1,5 +1,5 @@
 """Reward terms as one spec each (sts_gym/envs/base/rewards.py): binding and its errors, config copies, `--set`,
-g1_sts's terms against the config the shipped checkpoint was trained with, and the README's reward table."""
+g1_sts's terms against the config the shipped checkpoint was trained with, and the reward table of docs/method.md."""
 
 from __future__ import annotations
 
@@ -241,12 +241,12 @@ def test_pelvis_pitch_reads_the_pelvis_not_the_torso():
     torch.testing.assert_close(env.reward_functions["pelvis_pitch"](), torch.exp(-5.0 * torch.tensor([0.0, 0.09])))
 
 
-def test_the_readme_reward_table_is_the_config():
-    readme = (Path(STS_GYM_ROOT_DIR) / "README.md").read_text()
+def test_the_method_docs_reward_table_is_the_config():
+    readme = (Path(STS_GYM_ROOT_DIR) / "docs" / "method.md").read_text()
     rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+\|[^|]+\|[^|]+)\|", readme, flags=re.M))
     for name, term in G1StsCfg().to_dict()["rewards"]["terms"].items():
         params = ", ".join(f"{k} {tuple(v) if isinstance(v, list) else v}" for k, v in term["params"].items())
-        assert name in rows, f"README's reward table has no row for {name}"
+        assert name in rows, f"docs/method.md's reward table has no row for {name}"
         cells = [c.strip() for c in rows[name].split("|")]
         assert (float(cells[0]), cells[1], cells[2]) == (term["weight"], term["stage"], params or "-"), name
     assert len(rows) == len(G1StsCfg().to_dict()["rewards"]["terms"])
