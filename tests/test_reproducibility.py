@@ -38,7 +38,7 @@ def _write(tmp_path, name, data):
 def test_pooling_is_one_evaluation_of_all_the_trials():
     nan = math.nan
     a = _evaluation(2, [True, True, True, False], [False, False, False, True], [3.0, 3.2, 2.0, nan])
-    b = _evaluation(3, [True, False, True, True], [False, False, False, False], [3.4, nan, 2.2, 2.4])
+    b = _evaluation(3, [True, False, True, True], [False, False, False, False], [3.4, None, 2.2, 2.4])  # as in JSON
     fig = pooled_figures([a, b])
     assert fig["trials"] == 8
     assert fig["success_pct"] == pytest.approx(75.0) and fig["falls_pct"] == pytest.approx(12.5)
@@ -83,3 +83,13 @@ def test_the_script_adds_the_entry_and_rejects_bad_input_with_exit_2(tmp_path, c
             record_run.main([*base, *bad])
         assert e.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_a_run_where_no_trial_stands_is_recorded_too(tmp_path):
+    run = _run(tmp_path)
+    ev = _write(tmp_path, "e.json", _evaluation(2, [False] * 4, [True] * 4, [None] * 4))
+    entry = run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0)
+    assert entry["success_pct"] == 0.0 and entry["falls_pct"] == 100.0 and entry["t_stand_s"] is None
+    assert entry["c_success_pct"] is None
+    add_entry(tmp_path / "r.json", entry)  # strict JSON: no NaN
+    assert json.loads((tmp_path / "r.json").read_text())["runs"][0]["t_stand_s"] is None

@@ -47,12 +47,16 @@ def pooled_figures(evaluations: Sequence[dict[str, Any]]) -> dict[str, float]:
     shas = {e.get("checkpoint_sha256") for e in evaluations}
     if len(shas) != 1:
         raise RecordError("the evaluations are of different checkpoints (checkpoint_sha256 differs)")
-    cat = {k: torch.cat([torch.as_tensor(e["trials"][k], dtype=torch.float64) for e in evaluations])
+    def column(e: dict[str, Any], key: str) -> torch.Tensor:  # evaluation files write NaN as null
+        return torch.tensor([math.nan if v is None else float(v) for v in e["trials"][key]], dtype=torch.float64)
+
+    cat = {k: torch.cat([column(e, k) for e in evaluations])
            for k in ("lane", "terminated", "success", "t_stand_s", "energy_J", "S_q")}
     num_lanes = max(len(e["lane_heights"]) for e in evaluations)
     overall = summarise({k: cat[k] for k in ("t_stand_s", "energy_J", "S_q")}, cat["lane"], cat["terminated"].bool(),
                         cat["success"].bool(), num_lanes)["overall"]
-    out = {name: float(overall[key]) for name, key in POOLED.items()}
+    out: dict[str, Any] = {name: float(overall[key]) for name, key in POOLED.items()}
+    out = {k: None if math.isnan(v) else v for k, v in out.items()}  # e.g. t_stand when no trial stood
     out["trials"] = int(cat["lane"].numel())
     return out
 
@@ -83,7 +87,7 @@ def run_entry(run_dir: str | Path, evaluations: Sequence[str | Path], *, card: s
         "wall_minutes": round(float(wall_minutes), 2),
         "evaluation_seeds": [int(e["seed"]) for e in evals],
         **pooled_figures(evals),
-        "c_success_pct": math.nan,
+        "c_success_pct": None,  # no MuJoCo C evaluation given
     }
     if c_evaluation is not None:
         c = _read_json(c_evaluation)
@@ -101,6 +105,6 @@ def add_entry(record: str | Path, entry: dict[str, Any]) -> dict[str, Any]:
     data["runs"].sort(key=lambda r: (r.get("commit", ""), r.get("seed", 0)))
     os.makedirs(record.parent, exist_ok=True)
     with atomic_write(record, text=True) as f:
-        json.dump(data, f, indent=1, allow_nan=True)
+        json.dump(data, f, indent=1, allow_nan=False)
         f.write("\n")
     return data
