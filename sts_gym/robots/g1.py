@@ -36,10 +36,8 @@ PAPER_KV = (
     21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
     21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
 )
-# The released model's armature on every actuated joint, and its joint friction. The friction costs 2-4% of
-# env-steps/s on an H100 (side by side with and without). With it MuJoCo Warp and MuJoCo C drift apart faster step
-# by step (6e-4 vs 1e-6 rad after 10 steps from one state), yet 16 evaluation trials ended the same in both
-# (README, Results).
+# The released model's armature on every actuated joint, and its joint friction (N m; it costs a few per cent of
+# env-steps/s, docs/method.md; `--set control.joint_frictionloss=None` leaves it out).
 PAPER_ARMATURE = 0.01
 PAPER_FRICTIONLOSS = 0.3
 

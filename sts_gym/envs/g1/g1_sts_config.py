@@ -11,9 +11,8 @@ from sts_gym.sts.constants import H_STAND
 
 class G1StsCfg(HumanoidCfg):
     class env(HumanoidCfg.env):
-        # Each env climbs the curriculum by its own episodes (about ten successes to the final level), so fewer envs
-        # reach it in fewer env steps; 4096 got 24% of its envs there in 50M steps (README, Results). 16384 envs
-        # step faster (README, Performance) but need four times the env steps for the same climb.
+        # Each env climbs the curriculum by its own episodes (about ten passes to the final level), so fewer envs
+        # get there in fewer env steps; more envs step faster (docs/performance.md) but need more env steps to climb.
         num_envs = 4096
         # The paper's 40 s, for envs at the final curriculum level; below it, curriculum.episode_length_below_top_s.
         episode_length_s = 40.0
@@ -36,14 +35,12 @@ class G1StsCfg(HumanoidCfg):
     class control(G1.control_cfg(), HumanoidCfg.control):
         # The paper's actuation (sts_gym/robots/g1.py): its action scales, kp, kv, and the released model's
         # armature and joint friction on every actuated joint.
-        # Targets on a limit pinned 12 joints of the first trained policy there (arms, waist, ankles), out of
-        # range by 0.1-25 mrad on MuJoCo's soft limit. 0.02 rad inside, the same policy's mean per-trial S_q went
-        # from 0.32 to 0.62 (16 CPU trials; README).
+        # PD targets stop this far (rad) inside each joint's range: a target on the limit rests the joint on
+        # MuJoCo's soft limit, past the range, and S_q counts every such step (docs/method.md).
         target_limit_margin = 0.02
-        # Not the paper's 0.03: at beta 0.6 the waist pitch holds 200 x 0.03 x 0.6 = 3.6 N m, and an upright torso
-        # over an upright pelvis needs 5.1 N m (median; 90th percentile 7.4, largest 8.3) at 48 standing references
-        # (holding_torques), so a policy rests the waist on its forward stop and tilts the pelvis back. 0.06 holds
-        # 7.2 N m at beta 0.6 (8.4 at 0.7), short of 15% of those references; 0.08 would hold 9.6 N m, above all.
+        # Not the paper's 0.03: at beta 0.6 that holds 200 x 0.03 x 0.6 = 3.6 N m at the waist pitch, less than an
+        # upright torso over an upright pelvis needs (sts_gym.utils.actuation.holding_torques), so a policy rests the
+        # waist on its forward stop and tilts the pelvis back. 0.06 holds 7.2 N m at beta 0.6.
         action_scale_by_joint = {"waist_pitch_joint": 0.06}
 
     class termination(HumanoidCfg.termination):
@@ -58,7 +55,7 @@ class G1StsCfg(HumanoidCfg):
 
     class observations(HumanoidCfg.observations):
         # The paper's 97-D vector (Eq. 1): [g_b, omega_b, a_b, q, qdot, a_{t-1}, beta_max]; the shipped checkpoint
-        # (resources/policies/g1_sts) reads exactly this order.
+        # reads exactly this order.
         policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions", "beta_max"]
         # The critic's extras (G1Sts's _obs_ terms): head height, rise fraction, COP and support-hull centroid from
         # the feet's midpoint (x, y), the touch sensors (/100 N), COM velocity, seat height, assist force (/100 N).
@@ -116,8 +113,7 @@ class G1StsCfg(HumanoidCfg):
         schedule = True  # False: the schedule_off ablation (all lanes from the start, assist decay kept)
         # Episodes of envs below the final level end after this long (None: env.episode_length_s), so that each
         # meets the gate every 12 s while it climbs; the rise takes about 4 s and time-outs are bootstrapped. At
-        # the final level an env runs the paper's 40 s: 12 s everywhere taught no long standing (the first trained
-        # policy stood 10-25 s on the taller chairs, then fell; README, Results).
+        # the final level an env runs the paper's 40 s, so that standing for long is learned too.
         episode_length_below_top_s: float | None = 12.0
         # Not the paper's. Below the final condition an episode ends, as a time-out, once the gate holds (the head
         # above it over the last final_steps, no assist acting): an env then climbs a level per rise, not per episode.
@@ -147,44 +143,33 @@ class G1StsCfg(HumanoidCfg):
             smoothness = RewardTerm(1.0, params={"action_rate": 0.1, "action_acc": 0.1, "joint_speed": 1.0e-3,
                                                  "power": 2.5e-4})
             anti_brace = RewardTerm(-1.0)
-            # Not the paper's; off. S_q is lost to the waist pitch resting on its stop when standing. At -20 it cost
-            # 11 points of success in 85 iterations and moved the waist little (README, Rewards). `joints`: a regular
-            # expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*" for the arms.
+            # Not the paper's; off. A price on joints past their range shrunk by `margin` (rad), for S_q. `joints`:
+            # a regular expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*".
             joint_limits = RewardTerm(0.0, params={"margin": 0.02, "joints": ".*"})
-            # Not the paper's. Standing, iteration 1900's raw mean action lies past the clip on 17 of 29 joints in
-            # most steps (13 arm joints, the waist pitch, both hip rolls, a hip yaw; medians up to 2.7): the clip
-            # removes the exploration noise there, and `smoothness` sees no action rate. This prices the excess.
-            # Trained on with it at -0.1, 1900 became the release 2166 (S_q 0.785 -> 0.979; README, Rewards); the same
-            # chunk on another seed fell to 93.0 / 7.0 (success / falls, %), so one seed in two.
+            # Not the paper's. Prices the raw action past the clip: there the clip removes the exploration noise and
+            # `smoothness` sees no action rate, so holding a target at the edge of the reach is otherwise free.
             action_excess = RewardTerm(-0.1, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
-            # Not the paper's; off. A price on each step before standing (weight < 0): iteration 2166 takes 5.4 s to
-            # reach the head gate from the lowest chair and 4.2 s on average (the paper: 3.54 s), and the progress
-            # term's sum over a rise does not depend on its speed. At -2 from 2166 (CPU, 178 iterations) t_stand did
-            # not move and success fell by 3 points (release README).
+            # Not the paper's; off. A price on each step before standing (weight < 0), since the progress term's
+            # sum over a rise does not depend on its speed.
             rise_time = RewardTerm(0.0, stage="rising")
             head_height_rise = RewardTerm(6.0, stage="rising", params={"k": 20.0})
             cop_centring = RewardTerm(2.0, stage="rising", params={"k": 15.0})
             pitch_rate = RewardTerm(0.5, stage="rise_low")
             # standing (rho >= 0.8)
-            # At 10 from 2443 (beta floor 0.7, CPU) success fell to 40.2%; every fall came after 27 s of the trial.
             head_height_stand = RewardTerm(6.0, stage="standing", params={"k": 30.0})
             torso_pitch = RewardTerm(4.0, stage="standing", params={"k": 20.0})
-            # Not the paper's. The paper's released evaluator reads the trunk tilt of its success test off the
-            # pelvis. Iteration 1015 stood with its torso upright over a pelvis tilted back by 0.53 rad, which
-            # rested the waist pitch on its stop (S_q) and failed that test in 398 of 400 trials. k 5, not torso_pitch's
-            # 20: at 0.53 rad exp(-20 x^2) is 0.004 and all but flat. The shipped policy was trained on with it. At 8
-            # from 2443 (beta floor 0.7, CPU) success fell from 97.8% to 83.2%: it stood, then fell after 30 s.
+            # Not the paper's. Pays an upright pelvis, which torso_pitch does not see: a torso upright over a pelvis
+            # tilted back rests the waist pitch on its stop (S_q) and fails the paper's released evaluator, which
+            # reads the tilt off the pelvis. k 5, not torso_pitch's 20, so that it keeps a slope at 0.5 rad.
             pelvis_pitch = RewardTerm(4.0, stage="standing", params={"k": 5.0})
             zmp = RewardTerm(4.0, stage="standing", params={"k": 15.0})
-            # 4, not 2: the weight the shipped policy (2655) was trained on with. At k 10 the term pays about 1e-13 per
-            # episode (its logged sums in the chunks from 2443), so the weight changes the reward by nothing that
-            # matters: three chunks at 4 and two at 2 from 2443 gave 97.0-100% in C, one chunk on five seeds.
+            # 4, not the paper's 2: the weight the shipped policy was trained with. At k 10 the term pays next to
+            # nothing once the arms are far from the reference, so the weight matters little (docs/method.md).
             pose = RewardTerm(4.0, stage="standing", params={"k": 10.0})
-            # Not the paper's; off. `pose` over the arms. Standing, iteration 1900 takes its elbows and wrists to their
-            # stops within 12 s and its right shoulder roll past its range by 36 s (7.6% of S_q's steps): the arms'
-            # summed squared error is 25-40 rad^2, where `pose`'s k 10 (or 2) is flat; at k 0.05 it is 0.1-0.3.
+            # Not the paper's; off. `pose` over the matched joints alone (here the arms), with a k small enough to
+            # keep a slope where `pose`'s k 10 is flat (arms tens of rad^2 from the reference).
             joint_pose = RewardTerm(0.0, stage="standing",
                                     params={"k": 0.05, "joints": [".*_shoulder_.*", ".*_elbow_.*", ".*_wrist_.*"]})
             pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
@@ -230,9 +215,8 @@ class G1StsUnitreeCfg(G1StsCfg):
 
 class G1StsCfgPPO(HumanoidCfgPPO):
     class algorithm(HumanoidCfgPPO.algorithm):
-        # No entropy bonus, as in the paper's (SB3) PPO, whose action std fell from 1.0 to 0.66 and 0.40. With
-        # 0.005 ours rose from 0.8 to 1.56 in 500 iterations (arms and hip roll 1.7-1.9): actions clipped at
-        # +-1 become mostly noise, and the mean action the evaluator plays drifts from what training scored.
+        # No entropy bonus, as in the paper's (SB3) PPO: with one the action std grows until actions clipped at
+        # +-1 are mostly noise, and the mean action the evaluator plays drifts from what training scored.
         entropy_coef = 0.0
 
     class runner(HumanoidCfgPPO.runner):
