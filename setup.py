@@ -25,5 +25,5 @@ setup(
         "onnxscript",
         "tqdm",
     ],
-    extras_require={"test": ["pytest"]},
+    extras_require={"test": ["pytest", "ruff==0.17.8"]},  # .ci/run lints with this ruff
 )

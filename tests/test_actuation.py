@@ -8,8 +8,8 @@ import pytest
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
-from sts_gym.robots.g1 import PAPER_KV
 from sts_gym.envs.base.terms import TaskConfigError
+from sts_gym.robots.g1 import PAPER_KV
 from sts_gym.utils.actuation import action_scales, holding_torques, steady_authority
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry

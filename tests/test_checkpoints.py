@@ -14,8 +14,14 @@ import pytest
 import torch
 from test_utils import DummyEnv, EnvCfg, TrainCfg
 
-from sts_gym.utils.checkpoints import (CheckpointError, CheckpointUnreadableError, DiskFullError, atomic_write,
-                                      read_checkpoint, remove_stale_temporaries)
+from sts_gym.utils.checkpoints import (
+    CheckpointError,
+    CheckpointUnreadableError,
+    DiskFullError,
+    atomic_write,
+    read_checkpoint,
+    remove_stale_temporaries,
+)
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR, get_load_path
 from sts_gym.utils.runner import LEARNING_RATE_KEY, StsRunner, TimeBudget

@@ -10,8 +10,8 @@ from sts_gym.sts.cop import (
     point_in_support_polygon,
     support_hull,
     support_hull_area_centroid,
-    support_hull_polygon,
     support_hull_centroid,
+    support_hull_polygon,
 )
 
 

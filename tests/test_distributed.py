@@ -20,7 +20,6 @@ from sts_gym.utils.distributed import (
 )
 from sts_gym.utils.task_registry import TaskRegistry, write_run_configs
 
-
 TORCHRUN_VARS = ("WORLD_SIZE", "RANK", "LOCAL_RANK")
 
 

@@ -61,7 +61,8 @@ def test_cli_writes_table3_json(cli_runs):
     assert proto["head_gate"] == pytest.approx(1.2706) and proto["final_window_steps"] == STEPS
     assert proto["energy_window_steps"] == 200 and proto["deterministic_policy"] is True
     assert proto["curriculum_state_in_checkpoint"] is True and 0.0 < proto["beta_max"] <= 1.0
-    assert data["backend"] == "warp" and data["env_step"] == "eager" and data["device"] == "cpu" and data["steps_run"] <= STEPS
+    assert data["backend"] == "warp" and data["env_step"] == "eager" and data["device"] == "cpu"
+    assert data["steps_run"] <= STEPS
     assert set(data["summary"]["lanes"]) == {"0", "1"}
     for row in (*data["summary"]["lanes"].values(), data["summary"]["overall"]):
         assert set(metrics.METRIC_KEYS) <= set(row)
@@ -521,7 +522,8 @@ def test_bad_protocol_flags_are_rejected(flags, message, capsys):
 
 def test_more_lanes_than_the_library_has(logdir, capsys):
     env_cfg, _ = task_registry.get_cfgs("g1_sts")
-    n = len(json.loads(str(np.load(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))["meta"]))["lane_heights"])
+    library = np.load(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
+    n = len(json.loads(str(library["meta"]))["lane_heights"])
     with pytest.raises(SystemExit) as e:
         evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
                        "--load_run", "-1"])

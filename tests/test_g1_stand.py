@@ -46,7 +46,7 @@ def test_steps_with_finite_observations_and_rewards(env):
     env.reset()
     env.cfg.env.log_interval = 1
     for _ in range(3):
-        obs, rew, done, extras = env.step(torch.zeros(N, env.num_actions))
+        obs, rew, _, extras = env.step(torch.zeros(N, env.num_actions))
     assert obs["policy"].shape == (N, 96) and obs["critic"].shape[1] > 96  # beta_max is fixed: not observed
     assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["critic"]).all() and torch.isfinite(rew).all()
     assert {"Curriculum/push_force_p50", "Curriculum/survived_push_mean"} <= set(extras["log"])

@@ -67,7 +67,7 @@ def test_step_runs_and_stays_finite(env):
     env.reset()
     env.cfg.env.log_interval = 1  # publish the logs every step
     for _ in range(3):
-        obs, rew, done, extras = env.step(torch.zeros(N, 29))
+        obs, rew, _, extras = env.step(torch.zeros(N, 29))
     assert torch.isfinite(rew).all() and torch.isfinite(obs["policy"]).all()
     assert extras["time_outs"].dtype == torch.bool
     assert "Curriculum/f_max" in extras["log"]

@@ -74,7 +74,7 @@ def test_a_nan_action_terminates_and_resets_only_that_world(env):
     for _ in range(2):
         env.step(torch.zeros(N, 29))
     assert_only_world_was_reset(env, NAN_WORLD, 2, env.step(nan_actions()))
-    _, rew, done, extras = env.step(torch.zeros(N, 29))
+    _, rew, _, extras = env.step(torch.zeros(N, 29))
     assert float(extras["log"]["Diagnostics/nonfinite_resets"]) == 0.0 and torch.isfinite(rew).all()
 
 

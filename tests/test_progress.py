@@ -13,9 +13,9 @@ import sts_gym.envs  # noqa: F401
 from sts_gym.eval.trials import Protocol, run_trials
 from sts_gym.scripts import benchmark
 from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.utils import progress
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.policy_io import shipped_checkpoint
-from sts_gym.utils import progress
 from sts_gym.utils.progress import progress_bar
 from sts_gym.utils.task_registry import task_registry
 

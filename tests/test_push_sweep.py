@@ -11,8 +11,16 @@ import torch
 
 import sts_gym.envs  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
-from sts_gym.eval.push_sweep import (DEFAULT_FORCES, PushSweepError, PushSweepRequest, PushSweepResult, PushTrials,
-                                     check_forces, max_force_survived, summarise)
+from sts_gym.eval.push_sweep import (
+    DEFAULT_FORCES,
+    PushSweepError,
+    PushSweepRequest,
+    PushSweepResult,
+    PushTrials,
+    check_forces,
+    max_force_survived,
+    summarise,
+)
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.task_registry import task_registry
 

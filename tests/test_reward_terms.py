@@ -146,7 +146,8 @@ def test_g1_sts_weight_zero_drops_a_term_and_params_reach_its_function():
 
 def shipped_reward_cfg() -> dict:
     """The reward terms of the config the shipped checkpoint was trained with."""
-    return json.loads((Path(STS_GYM_ROOT_DIR) / "resources/policies/g1_sts/env_cfg.json").read_text())["rewards"]["terms"]
+    shipped = Path(STS_GYM_ROOT_DIR) / "resources/policies/g1_sts/env_cfg.json"
+    return json.loads(shipped.read_text())["rewards"]["terms"]
 
 
 def test_g1_sts_terms_are_the_shipped_checkpoints_scales_stages_and_coefficients():
@@ -225,7 +226,8 @@ def test_joint_pose_is_pose_over_its_joints_alone():
 ])
 def test_joint_patterns_that_name_no_joint_fail_before_the_model_is_compiled(joints, message, monkeypatch):
     monkeypatch.setattr(G1Sts, "load_model", lambda self: pytest.fail("the model was loaded before the check"))
-    args = get_args(["--num_envs", "1", "--device", "cpu", "--set", f"rewards.terms.joint_limits.params.joints={joints}"])
+    args = get_args(["--num_envs", "1", "--device", "cpu",
+                     "--set", f"rewards.terms.joint_limits.params.joints={joints}"])
     with pytest.raises(UserError, match=message):
         task_registry.make_env("g1_sts", args=args)
 

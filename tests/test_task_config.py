@@ -16,11 +16,11 @@ from sts_gym.envs.base.terms import REQUIRED_ROBOT_FIELDS, TaskConfigError, Term
 from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsUnitreeCfg
 from sts_gym.robots import HumanoidRobot
 from sts_gym.robots.g1 import G1, G1_UNITREE, PAPER_KV, UNITREE_KD, UNITREE_KP
+from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args
 from sts_gym.utils.task_registry import task_registry
-from sts_gym.utils import math as qmath
 
 
 class StandCfg(HumanoidCfg):
@@ -165,7 +165,8 @@ def test_critic_extras_are_declared_observation_terms():
     assert torch.equal(critic[:, -4:-1], env.com_vel.clamp(-100, 100))
     assert torch.equal(critic[:, -1], env.head_height)
     cfg.observations.critic_extra = ["head_heigth"]
-    with pytest.raises(TaskConfigError, match=r"cfg\.observations\.critic_extra: Humanoid has no method _obs_head_heigth"):
+    with pytest.raises(TaskConfigError,
+                       match=r"cfg\.observations\.critic_extra: Humanoid has no method _obs_head_heigth"):
         Humanoid(cfg, "cpu")
 
 

@@ -26,7 +26,6 @@ from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR
 from sts_gym.utils.seeding import set_seed
 from sts_gym.utils.task_registry import TaskRegistry, make_log_dir, resolve_runner_class
 
-
 # --------------------------------------------------------------------------------------
 # Configs used throughout
 # --------------------------------------------------------------------------------------

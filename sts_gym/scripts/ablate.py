@@ -21,12 +21,23 @@ from pathlib import Path
 
 import sts_gym.envs  # noqa: F401  (registers the tasks)
 from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import (add_protocol_args, check_lanes_exist, check_protocol_args, default_resets,
-                                    evaluate, protocol_from_args)
+from sts_gym.eval.evaluator import (
+    add_protocol_args,
+    check_lanes_exist,
+    check_protocol_args,
+    default_resets,
+    evaluate,
+    protocol_from_args,
+)
 from sts_gym.utils.checkpoints import write_texts_atomically
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
-from sts_gym.utils.run_folders import (DEFAULT_LOG_ROOT, STS_GYM_ROOT_DIR, get_load_path, list_runs,
-                                      require_writable_folder)
+from sts_gym.utils.run_folders import (
+    DEFAULT_LOG_ROOT,
+    STS_GYM_ROOT_DIR,
+    get_load_path,
+    list_runs,
+    require_writable_folder,
+)
 from sts_gym.utils.task_registry import task_registry
 
 # variant -> (row name, removed component), in Table 3's order

@@ -45,10 +45,23 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 select_gl_backend()  # must precede the first `import mujoco`
 
 import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import (add_protocol_args, check_lanes_exist, check_protocol_args,  # noqa: E402
-                                    default_resets, evaluate, protocol_from_args, recorded_path)
-from sts_gym.eval.push_sweep import (DEFAULT_CPU_RESETS, DEFAULT_FORCES, PUSH_OPTION, check_forces,  # noqa: E402
-                                     check_seconds, push_sweep)
+from sts_gym.eval.evaluator import (  # noqa: E402
+    add_protocol_args,
+    check_lanes_exist,
+    check_protocol_args,
+    default_resets,
+    evaluate,
+    protocol_from_args,
+    recorded_path,
+)
+from sts_gym.eval.push_sweep import (  # noqa: E402
+    DEFAULT_CPU_RESETS,
+    DEFAULT_FORCES,
+    PUSH_OPTION,
+    check_forces,
+    check_seconds,
+    push_sweep,
+)
 from sts_gym.eval.result import write_report, write_result  # noqa: E402
 from sts_gym.eval.trials import Protocol  # noqa: E402
 from sts_gym.utils.checkpoints import file_sha256  # noqa: E402

@@ -20,10 +20,10 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from sts_gym.sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS  # noqa: E402
-from sts_gym.sts.poses import generator, library  # noqa: E402
-from sts_gym.utils.cli import exit_on_user_error  # noqa: E402
-from sts_gym.utils.errors import UserError  # noqa: E402
+from sts_gym.sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS
+from sts_gym.sts.poses import generator, library
+from sts_gym.utils.cli import exit_on_user_error
+from sts_gym.utils.errors import UserError
 
 
 def output_path(out: Path | None, force: bool) -> Path:
@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--poses-per-lane", type=int, default=generator.DEFAULT_POSES_PER_LANE)
     p.add_argument("--seed", type=int, default=generator.DEFAULT_SEED)
-    p.add_argument("--seat-jitter", type=float, default=generator.SEAT_JITTER, help="+- seat-height jitter per pose (m)")
+    p.add_argument("--seat-jitter", type=float, default=generator.SEAT_JITTER,
+                   help="+- seat-height jitter per pose (m)")
     p.add_argument("--out", type=Path, default=None,
                    help=f"output file (default: the shipped library, {library.default_library_path()})")
     p.add_argument("--force", action="store_true", help="replace the shipped library")

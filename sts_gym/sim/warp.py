@@ -17,7 +17,9 @@ from sts_gym.sim.interface import STEP_CAPTURE_MODE, SimOptions
 from sts_gym.sim.overflow import Overflow
 from sts_gym.utils.quiet_warp import wp
 
-import mujoco_warp as mjw  # noqa: E402  (after Warp's logging is set)
+# isort: split
+# mujoco_warp after quiet_warp: Warp's logging is set before mujoco_warp imports it.
+import mujoco_warp as mjw
 
 _OT = mjw.OverflowType
 _NUM_OVERFLOW_BITS = int(_OT.ALL).bit_length()

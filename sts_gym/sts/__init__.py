@@ -12,8 +12,8 @@ from .cop import (
 from .curriculum import DEFAULT_LANE_TABLE, AssistCurriculum
 
 __all__ = [
-    "AssistCurriculum",
     "DEFAULT_LANE_TABLE",
+    "AssistCurriculum",
     "capture_point",
     "centre_of_pressure",
     "point_in_support_polygon",

@@ -11,13 +11,13 @@ from torch import Tensor
 
 __all__ = [
     "FOOT_CONTACT_FORCE",
+    "capture_point",
     "centre_of_pressure",
+    "point_in_support_polygon",
     "support_hull",
     "support_hull_area_centroid",
-    "support_hull_polygon",
     "support_hull_centroid",
-    "point_in_support_polygon",
-    "capture_point",
+    "support_hull_polygon",
 ]
 
 FOOT_CONTACT_FORCE = 1.0  # N: a sole corner counts as in contact (a support polygon vertex) above this

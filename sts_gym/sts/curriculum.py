@@ -39,7 +39,7 @@ from torch import Tensor
 
 from .constants import HEAD_GATE
 
-__all__ = ["AssistCurriculum", "DEFAULT_LANE_TABLE", "MODES"]
+__all__ = ["DEFAULT_LANE_TABLE", "MODES", "AssistCurriculum"]
 
 MODES = ("per_env", "global")
 

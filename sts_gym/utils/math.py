@@ -14,6 +14,7 @@ import torch
 
 __all__ = [
     "normalize",
+    "projected_gravity",
     "quat_conjugate",
     "quat_from_axis_angle",
     "quat_from_euler_xyz",
@@ -22,7 +23,6 @@ __all__ = [
     "quat_rotate_inverse",
     "quat_to_euler_xyz",
     "roll_pitch_from_quat",
-    "projected_gravity",
     "tilt_angle",
     "wrap_to_pi",
 ]

@@ -23,7 +23,6 @@ from sts_gym.utils.configs import is_config_node
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.seeding import MAX_SEED
 
-
 _RUNNER_ARG_FIELDS = (
     "max_iterations", "experiment_name", "run_name", "load_run", "checkpoint", "save_interval", "max_minutes",
 )
@@ -102,7 +101,7 @@ def _top_level_union(text: str) -> list[str]:
 
 def _annotation(node: Any, name: str) -> Any:
     for cls in type(node).__mro__:
-        annotations = cls.__dict__.get("__annotations__", {})
+        annotations = inspect.get_annotations(cls)
         if name in annotations:
             return annotations[name]
     return inspect.Parameter.empty

@@ -9,8 +9,13 @@ import warnings
 from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.utils.checkpoints import (CheckpointError, CheckpointNotFoundError, checkpoint_problem,
-                                      load_checkpoint_file, remove_stale_temporaries)
+from sts_gym.utils.checkpoints import (
+    CheckpointError,
+    CheckpointNotFoundError,
+    checkpoint_problem,
+    load_checkpoint_file,
+    remove_stale_temporaries,
+)
 from sts_gym.utils.errors import UserError
 
 STS_GYM_ROOT_DIR: str = STS_GYM_ROOT

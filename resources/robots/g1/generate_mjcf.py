@@ -288,7 +288,8 @@ class G1Writer:
                 '    <geom condim="3" friction="0.9 0.02 0.01" solref="0.01 1" solimp="0.9 0.95 0.001"/>',
                 f'    <default class="col"><geom {ROBOT_BITS} group="2"/></default>',
                 f'    <default class="foot"><geom {ROBOT_BITS} group="2" friction="1.0 0.02 0.01"/></default>',
-                '    <default class="visual"><geom contype="0" conaffinity="0" group="1" mass="0" density="0"/></default>',
+                '    <default class="visual"><geom contype="0" conaffinity="0" group="1" mass="0" density="0"/>'
+                '</default>',
                 '    <site group="4"/>',
                 "  </default>",
                 "  <worldbody>",

@@ -23,12 +23,12 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-from sts_gym.robots.self_collision import (
+from sts_gym.robots.self_collision import (  # noqa: E402
     compile_without_excludes,
     random_joint_configurations,
     robot_contacts,
 )
-from sts_gym.sts.poses.library import default_library_path, read_library_file
+from sts_gym.sts.poses.library import default_library_path, read_library_file  # noqa: E402
 
 
 def released_model_with_hands(path: Path) -> mujoco.MjModel:

@@ -3,8 +3,8 @@
 PD targets (the paper's Eq. 2-3), observation terms (`cfg.observations.policy`, each an `_obs_<name>` method),
 termination terms (one `TerminationTerm` each in `cfg.termination.terms`, bound to a `_terminate_<name>` method),
 reward terms (one `RewardTerm` each in `cfg.rewards.terms`, bound to a `_reward_<name>` method and gated per env by
-its stage), the running return scaler, masked resets, and one `post_physics_step` where termination, rewards, curricula, resets
-and observations happen in that order. Nothing in `step()` syncs with the host or loops over envs.
+its stage), the running return scaler, masked resets, and one `post_physics_step` where termination, rewards,
+curricula, resets and observations happen in that order. Nothing in `step()` syncs with the host or loops over envs.
 
 A world given a NaN/inf action, or whose joint state turns NaN/inf, is terminated and reset in that step with a
 reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so training goes on with the others;
@@ -25,13 +25,18 @@ from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
 from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
-from sts_gym.envs.base.terms import (TaskConfigError, bind_observation_terms, bind_termination_terms,
-                                     check_noise_scales, check_robot_fields)
+from sts_gym.envs.base.terms import (
+    TaskConfigError,
+    bind_observation_terms,
+    bind_termination_terms,
+    check_noise_scales,
+    check_robot_fields,
+)
 from sts_gym.robots.foot_contacts import FootContactError, FootSpheres, load_with_foot_spheres
-from sts_gym.utils.actuation import action_scales
-from sts_gym.utils.errors import UserError
 from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
+from sts_gym.utils.actuation import action_scales
+from sts_gym.utils.errors import UserError
 
 GRAVITY = 9.81
 
@@ -46,11 +51,11 @@ class NonFiniteWatch:
     Call `record(env)` after every `env.step` and `check()` wherever the caller syncs with the host anyway.
     """
 
-    def __init__(self, env: "Humanoid"):
+    def __init__(self, env: Humanoid):
         self.first_step = torch.full((env.num_envs,), -1, dtype=torch.long, device=env.device)
         self.steps = 0
 
-    def record(self, env: "Humanoid") -> None:
+    def record(self, env: Humanoid) -> None:
         self.first_step.masked_fill_(env.nonfinite_buf & (self.first_step < 0), self.steps)
         self.steps += 1
 
@@ -151,7 +156,8 @@ class Humanoid(BaseTask):
                              ("dof_frictionloss", getattr(ctrl, "joint_frictionloss", None))):
             if value is not None:  # None keeps the model file's values
                 if not value >= 0:
-                    raise ValueError(f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}")
+                    raise ValueError(
+                        f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}")
                 getattr(mjm, field)[dofs] = float(value)
         if getattr(ctrl, "joint_armature", None) is not None:
             # The compiler derived the constraint scaling (dof_invweight0, body_invweight0: the regularisation of
@@ -165,7 +171,8 @@ class Humanoid(BaseTask):
         mjm, a, dev = self.mj_model, self.cfg.asset, self.device
         names = list(a.joint_names)
         if len(names) != self.num_actions:
-            raise ValueError(f"cfg.asset.joint_names has {len(names)} joints, cfg.env.num_actions is {self.num_actions}")
+            raise ValueError(
+                f"cfg.asset.joint_names has {len(names)} joints, cfg.env.num_actions is {self.num_actions}")
         act_joints = [mjm.joint(int(mjm.actuator_trnid[i, 0])).name for i in range(mjm.nu)]
         if act_joints != names:
             raise ValueError("the model's actuators must drive cfg.asset.joint_names in the same order")

@@ -238,7 +238,7 @@ class StepGraph:
             with torch.cuda.graph(graph, capture_error_mode=STEP_CAPTURE_MODE), self.join_capture():
                 self.body(self.static_actions)
                 self.rebound = binding.restore()
-        except Exception as error:  # noqa: BLE001 - any failure to record: the eager step is still right
+        except Exception as error:  # any failure to record: the eager step is still right
             binding.rebind()
             self.failure = f"{type(error).__name__}: {error}"
             warnings.warn(f"capturing the env step as a CUDA graph failed ({self.failure}); every step runs eagerly "

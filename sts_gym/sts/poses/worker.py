@@ -23,8 +23,17 @@ from sts_gym.sts.poses.randomise import (
     sample_arms,
 )
 
-__all__ = ["IK_TOL", "MAX_PENETRATION", "MIN_FOOT_GEOMS", "PoseWorker", "REJECT_REASONS", "SETTLE_MAX_HEAD_DROP",
-           "SETTLE_MAX_PELVIS_SHIFT", "SETTLE_MIN_SEAT_LOAD", "SETTLE_TIME"]
+__all__ = [
+    "IK_TOL",
+    "MAX_PENETRATION",
+    "MIN_FOOT_GEOMS",
+    "REJECT_REASONS",
+    "SETTLE_MAX_HEAD_DROP",
+    "SETTLE_MAX_PELVIS_SHIFT",
+    "SETTLE_MIN_SEAT_LOAD",
+    "SETTLE_TIME",
+    "PoseWorker",
+]
 
 # --- validity thresholds -------------------------------------------------------------------------------------
 MAX_PENETRATION = 0.002  # every contact must have dist > -2 mm
