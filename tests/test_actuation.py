@@ -75,15 +75,17 @@ def test_constraint_scaling_is_that_of_the_simulated_armature():
     as_file = mujoco.MjModel.from_xml_path(str(loader.scene_path()))
     assert np.abs(as_file.dof_invweight0 - compiled.dof_invweight0).max() > 0.1 * compiled.dof_invweight0.max()
     for field in ("dof_invweight0", "body_invweight0", "dof_M0", "actuator_acc0"):
-        np.testing.assert_allclose(getattr(mjm, field), getattr(compiled, field), rtol=1e-9, atol=1e-12,
-                                   err_msg=field)
+        np.testing.assert_allclose(getattr(mjm, field), getattr(compiled, field), rtol=1e-9, atol=1e-12, err_msg=field)
     assert mjm.stat.meaninertia == pytest.approx(compiled.stat.meaninertia, rel=1e-12)
 
 
 def test_the_papers_gains_hold_every_leg_joint_at_the_beta_floor(env, holding_need):
     auth = _authority("g1_sts")
-    short = {env.joint_names[j]: (round(auth[j], 2), round(holding_need[j], 2))
-             for j in range(12) if auth[j] < MARGIN * holding_need[j]}
+    short = {
+        env.joint_names[j]: (round(auth[j], 2), round(holding_need[j], 2))
+        for j in range(12)
+        if auth[j] < MARGIN * holding_need[j]
+    }
     assert not short, f"kp*s*beta_min below {MARGIN}x the holding torque (authority, need): {short}"
 
 
@@ -95,8 +97,16 @@ def test_unitree_gains_cannot_hold_the_ankles(env, holding_need):
 
 
 def test_action_scale_by_joint_replaces_only_the_named_joints():
-    args = get_args(["--num_envs", "1", "--device", "cpu", "--set",
-                     "control.action_scale_by_joint={'waist_pitch_joint': 0.06, 'left_knee_joint': 0.3}"])
+    args = get_args(
+        [
+            "--num_envs",
+            "1",
+            "--device",
+            "cpu",
+            "--set",
+            "control.action_scale_by_joint={'waist_pitch_joint': 0.06, 'left_knee_joint': 0.3}",
+        ]
+    )
     env, _ = task_registry.make_env("g1_sts", args=args)
     cfg, _ = task_registry.get_cfgs("g1_sts")
     expected = list(cfg.control.action_scale)
@@ -105,12 +115,15 @@ def test_action_scale_by_joint_replaces_only_the_named_joints():
     np.testing.assert_allclose(env.action_scale.numpy(), expected, rtol=1e-6)
 
 
-@pytest.mark.parametrize("by_joint, match", [
-    ({"waist_pich_joint": 0.06}, r"names no actuated joint: 'waist_pich_joint'; known: left_hip_pitch_joint"),
-    ({"waist_pitch_joint": 0.0}, r"gives waist_pitch_joint 0.0: an action scale must be a positive number"),
-    ({"waist_pitch_joint": "big"}, r"gives waist_pitch_joint 'big'"),
-    (0.06, r"must be a dict \{joint name: rad per unit action\}, got 0.06"),
-])
+@pytest.mark.parametrize(
+    "by_joint, match",
+    [
+        ({"waist_pich_joint": 0.06}, r"names no actuated joint: 'waist_pich_joint'; known: left_hip_pitch_joint"),
+        ({"waist_pitch_joint": 0.0}, r"gives waist_pitch_joint 0.0: an action scale must be a positive number"),
+        ({"waist_pitch_joint": "big"}, r"gives waist_pitch_joint 'big'"),
+        (0.06, r"must be a dict \{joint name: rad per unit action\}, got 0.06"),
+    ],
+)
 def test_action_scale_by_joint_refuses_what_it_cannot_apply(by_joint, match):
     with pytest.raises(ValueError, match=match):
         action_scales([0.1] * 29, by_joint, task_registry.get_cfgs("g1_sts")[0].asset.joint_names)

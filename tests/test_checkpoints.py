@@ -143,24 +143,24 @@ def test_latest_checkpoint_skips_torn_ones_with_a_warning(trained, tmp_path):
     assert any("model_10.pt is corrupt or truncated" in m for m in messages)
 
 
-def test_latest_run_with_only_torn_checkpoints_is_an_error_naming_the_file_not_another_run(trained, registry,
-                                                                                         tmp_path):
+def test_latest_run_with_only_torn_checkpoints_is_an_error_naming_the_file_not_another_run(trained, registry, tmp_path):
     """Resuming used to warn and continue an older run (its model_2, not the newest run's model_500)."""
     crashed = tmp_path / "dummy" / "2999-01-01_00-00-00_crashed"
     crashed.mkdir()
     (crashed / "model_500.pt").write_bytes(b"")
     runs = _runs(tmp_path)
-    for load in (lambda: get_load_path(str(tmp_path / "dummy")),
-                 lambda: _runner(registry, tmp_path, "--resume")):
+    for load in (lambda: get_load_path(str(tmp_path / "dummy")), lambda: _runner(registry, tmp_path, "--resume")):
         with pytest.raises(CheckpointError) as e:
             load()
         assert str(e.value) == (
             f"checkpoint {crashed / 'model_500.pt'} is empty (0 bytes); run {crashed} has no other readable "
             "checkpoint, and another run's is not taken in its place: pick the run to load with --load_run <run "
-            f"folder> (the others: {os.path.basename(trained.logger.log_dir)})")
+            f"folder> (the others: {os.path.basename(trained.logger.log_dir)})"
+        )
     assert _runs(tmp_path) == runs
     assert get_load_path(str(tmp_path / "dummy"), load_run=os.path.basename(trained.logger.log_dir)) == os.path.join(
-        trained.logger.log_dir, "model_2.pt")
+        trained.logger.log_dir, "model_2.pt"
+    )
 
 
 @pytest.mark.parametrize("it, fault", [(10, "is corrupt or truncated"), (12, r"is empty \(0 bytes\)")])
@@ -190,15 +190,21 @@ def test_nan_weights_are_an_error_naming_the_file_and_tensor(trained):
     state["actor_state_dict"]["mlp.0.weight"][0, 0] = float("nan")
     state["critic_state_dict"]["mlp.0.bias"][1] = float("inf")
     torch.save(state, path)
-    with pytest.raises(CheckpointError, match=rf"^checkpoint {path} has NaN/inf weights \(actor mlp.0.weight, "
-                                              r"critic mlp.0.bias\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=rf"^checkpoint {path} has NaN/inf weights \(actor mlp.0.weight, "
+        r"critic mlp.0.bias\)",
+    ):
         trained.load(path)
 
 
-@pytest.mark.parametrize("failure, fault", [(PermissionError(13, "Permission denied"), "Permission denied"),
-                                            (MemoryError(), "out of memory")])
-def test_a_checkpoint_that_cannot_be_read_for_want_of_permission_or_memory_is_not_skipped(trained, tmp_path,
-                                                                                          monkeypatch, failure, fault):
+@pytest.mark.parametrize(
+    "failure, fault",
+    [(PermissionError(13, "Permission denied"), "Permission denied"), (MemoryError(), "out of memory")],
+)
+def test_a_checkpoint_that_cannot_be_read_for_want_of_permission_or_memory_is_not_skipped(
+    trained, tmp_path, monkeypatch, failure, fault
+):
     """Only a damaged file is skipped for the previous one; this one may be whole: it is an error naming it."""
     path = os.path.join(trained.logger.log_dir, "model_2.pt")
     load = torch.load
@@ -229,9 +235,13 @@ def test_the_temporary_file_of_a_save_that_was_killed_is_removed(trained, tmp_pa
     """By the next save into the folder, and by get_load_path; one still being written, or old-style and recent,
     is kept."""
     run = trained.logger.log_dir
-    proc = subprocess.Popen([sys.executable, "-c", KILLED_MID_SAVE, os.path.join(run, "model_9.pt")],
-                            stdout=subprocess.PIPE, text=True, cwd=STS_GYM_ROOT_DIR,
-                            env={**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR})
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED_MID_SAVE, os.path.join(run, "model_9.pt")],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=STS_GYM_ROOT_DIR,
+        env={**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR},
+    )
     try:
         assert proc.stdout.readline().strip() == "writing"
         proc.kill()

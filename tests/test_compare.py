@@ -12,23 +12,33 @@ from sts_gym.eval.result import SCHEMA
 from sts_gym.scripts.compare_evals import main as compare_main
 
 
-def _evaluation(path: Path, success, terminated, t_stand, lane=None, pose=None, seed=1, steps=2000,
-                lane_heights=(0.30, 0.40)) -> Path:
+def _evaluation(
+    path: Path, success, terminated, t_stand, lane=None, pose=None, seed=1, steps=2000, lane_heights=(0.30, 0.40)
+) -> Path:
     n = len(success)
     lane = list(lane) if lane is not None else [i % 2 for i in range(n)]
     pose = list(pose) if pose is not None else list(range(n))
     data = {
-        "schema": SCHEMA, "task": "g1_sts", "seed": seed, "protocol": {"steps": steps},
+        "schema": SCHEMA,
+        "task": "g1_sts",
+        "seed": seed,
+        "protocol": {"steps": steps},
         "lane_heights": list(lane_heights),
-        "trials": {"lane": lane, "pose_index": pose, "success": list(success), "terminated": list(terminated),
-                   "t_stand_s": list(t_stand)},
+        "trials": {
+            "lane": lane,
+            "pose_index": pose,
+            "success": list(success),
+            "terminated": list(terminated),
+            "t_stand_s": list(t_stand),
+        },
     }
     path.write_text(json.dumps(data))
     return path
 
 
-@pytest.mark.parametrize("only_a, only_b, p", [(0, 0, 1.0), (3, 14, 0.012725830078125), (0, 5, 0.0625),
-                                               (5, 5, 1.0), (10, 22, 0.05010)])
+@pytest.mark.parametrize(
+    "only_a, only_b, p", [(0, 0, 1.0), (3, 14, 0.012725830078125), (0, 5, 0.0625), (5, 5, 1.0), (10, 22, 0.05010)]
+)
 def test_mcnemar_exact_p_is_the_two_sided_binomial_tail(only_a, only_b, p):
     assert mcnemar_exact_p(only_a, only_b) == pytest.approx(p, abs=5e-5)
     assert mcnemar_exact_p(only_b, only_a) == mcnemar_exact_p(only_a, only_b)
@@ -61,12 +71,15 @@ def test_compare_counts_each_kind_of_pair_and_the_paired_t_stand(tmp_path):
     assert lanes[1]["seat_height"] == pytest.approx(0.40)
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"pose": [0, 1, 2, 9]}, "1 of 4 trials start from another lane or pose"),
-    ({"lane": [1, 0, 0, 1]}, "2 of 4 trials start from another lane or pose"),
-    ({"steps": 500}, "same --steps"),
-    ({"lane_heights": (0.31, 0.42)}, "the chairs differ"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"pose": [0, 1, 2, 9]}, "1 of 4 trials start from another lane or pose"),
+        ({"lane": [1, 0, 0, 1]}, "2 of 4 trials start from another lane or pose"),
+        ({"steps": 500}, "same --steps"),
+        ({"lane_heights": (0.31, 0.42)}, "the chairs differ"),
+    ],
+)
 def test_trials_that_are_not_the_same_are_refused_with_what_to_do(tmp_path, change, message):
     a = _evaluation(tmp_path / "a.json", [1, 1, 0, 0], [0, 0, 1, 1], [3.0, 3.0, None, None])
     b = _evaluation(tmp_path / "b.json", [1, 1, 0, 0], [0, 0, 1, 1], [3.0, 3.0, None, None], **change)
@@ -81,12 +94,15 @@ def test_a_different_number_of_trials_is_refused(tmp_path):
         compare(load_evaluation(a), load_evaluation(b))
 
 
-@pytest.mark.parametrize("content, message", [
-    (None, "no such file"),
-    ("{not json", "not a JSON file"),
-    (json.dumps({"schema": "sts_gym.push_sweep/1"}), "not a sit-to-stand evaluation"),
-    (json.dumps({"schema": SCHEMA, "trials": {"lane": [0]}}), "lack pose_index, success, terminated, t_stand_s"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (None, "no such file"),
+        ("{not json", "not a JSON file"),
+        (json.dumps({"schema": "sts_gym.push_sweep/1"}), "not a sit-to-stand evaluation"),
+        (json.dumps({"schema": SCHEMA, "trials": {"lane": [0]}}), "lack pose_index, success, terminated, t_stand_s"),
+    ],
+)
 def test_a_file_that_is_not_an_evaluation_is_one_error_line(tmp_path, capsys, content, message):
     bad = tmp_path / "bad.json"
     if content is not None:
@@ -110,8 +126,9 @@ def test_the_cli_prints_and_writes_the_comparison(tmp_path, capsys):
     assert (tmp_path / "out" / "cmp.md").read_text() in printed
 
 
-@pytest.mark.parametrize("out, written", [("beta_0.7_vs_0.6", "beta_0.7_vs_0.6"), ("cmp.json", "cmp"),
-                                           ("cmp.md", "cmp")])
+@pytest.mark.parametrize(
+    "out, written", [("beta_0.7_vs_0.6", "beta_0.7_vs_0.6"), ("cmp.json", "cmp"), ("cmp.md", "cmp")]
+)
 def test_the_out_stem_keeps_its_dots_and_drops_a_json_or_md_ending(tmp_path, capsys, out, written):
     a = _evaluation(tmp_path / "a.json", [1, 0], [0, 1], [3.0, None])
     compare_main([str(a), str(a), "--out", str(tmp_path / out)])
@@ -132,9 +149,11 @@ def _with_causes(path: Path, causes) -> Path:
 
 
 def test_columns_the_pairing_does_not_read_may_be_ragged(tmp_path):
-    a = _with_columns(_evaluation(tmp_path / "a.json", [1, 0, 0], [0, 1, 0], [3.0, None, 4.0]),
-                      failure=[None, "fell_before_gate", "unbalanced_final_second"],
-                      unbalanced_parts=[None, None, ["head_low", "tilted"]])
+    a = _with_columns(
+        _evaluation(tmp_path / "a.json", [1, 0, 0], [0, 1, 0], [3.0, None, 4.0]),
+        failure=[None, "fell_before_gate", "unbalanced_final_second"],
+        unbalanced_parts=[None, None, ["head_low", "tilted"]],
+    )
     c = compare(load_evaluation(a), load_evaluation(a))
     assert c.same_outcome == 3 and c.both_stand == 1
 
@@ -143,18 +162,32 @@ def test_the_trials_that_stand_with_one_only_are_sorted_by_why_the_other_fails(t
     # trial:      0      1                 2                        3                 4
     # A:       stood  stood            stood                    fell_before_gate  stood
     # B:       stood  fell_after_gate  unbalanced_final_second  stood             fell_after_gate
-    a = _with_causes(_evaluation(tmp_path / "a.json", [1, 1, 1, 0, 1], [0, 0, 0, 1, 0], [3.0, 3.0, 3.0, None, 3.0]),
-                     [None, None, None, "fell_before_gate", None])
-    b = _with_causes(_evaluation(tmp_path / "b.json", [1, 0, 0, 1, 0], [0, 1, 0, 0, 1], [3.0, 3.5, 3.0, 3.0, 2.0]),
-                     [None, "fell_after_gate", "unbalanced_final_second", None, "fell_after_gate"])
+    a = _with_causes(
+        _evaluation(tmp_path / "a.json", [1, 1, 1, 0, 1], [0, 0, 0, 1, 0], [3.0, 3.0, 3.0, None, 3.0]),
+        [None, None, None, "fell_before_gate", None],
+    )
+    b = _with_causes(
+        _evaluation(tmp_path / "b.json", [1, 0, 0, 1, 0], [0, 1, 0, 0, 1], [3.0, 3.5, 3.0, 3.0, 2.0]),
+        [None, "fell_after_gate", "unbalanced_final_second", None, "fell_after_gate"],
+    )
     c = compare_main([str(a), str(b), "--out", str(tmp_path / "cmp")])
-    assert c.discordant_causes["only_a"] == {"fell_before_gate": 0, "fell_after_gate": 2, "never_reached_gate": 0,
-                                             "unbalanced_final_second": 1}
-    assert c.discordant_causes["only_b"] == {"fell_before_gate": 1, "fell_after_gate": 0, "never_reached_gate": 0,
-                                             "unbalanced_final_second": 0}
+    assert c.discordant_causes["only_a"] == {
+        "fell_before_gate": 0,
+        "fell_after_gate": 2,
+        "never_reached_gate": 0,
+        "unbalanced_final_second": 1,
+    }
+    assert c.discordant_causes["only_b"] == {
+        "fell_before_gate": 1,
+        "fell_after_gate": 0,
+        "never_reached_gate": 0,
+        "unbalanced_final_second": 0,
+    }
     printed = capsys.readouterr().out
-    assert ("Of the 3 trials that stand only with A, with B: 2 fell after it, 1 stood but not balanced through the "
-            "final second. Of the 1 trials that stand only with B, with A: 1 fell before the head") in printed
+    assert (
+        "Of the 3 trials that stand only with A, with B: 2 fell after it, 1 stood but not balanced through the "
+        "final second. Of the 1 trials that stand only with B, with A: 1 fell before the head"
+    ) in printed
     assert json.loads((tmp_path / "cmp.json").read_text())["discordant_causes"] == c.discordant_causes
 
 

@@ -60,9 +60,7 @@ def test_cop_single_equal_weighted_and_flight():
     )
     fallback = torch.tensor([[9.0, 9.0, 9.0]]).expand(5, 3)
     cop = centre_of_pressure(forces, points, fallback)
-    expected = torch.tensor(
-        [[1.0, 2.0, 0.0], [0.5, 1.0, 0.1], [0.25, 0.0, 0.0], [9.0, 9.0, 9.0], [1.0, 0.0, 0.0]]
-    )
+    expected = torch.tensor([[1.0, 2.0, 0.0], [0.5, 1.0, 0.1], [0.25, 0.0, 0.0], [9.0, 9.0, 9.0], [1.0, 0.0, 0.0]])
     torch.testing.assert_close(cop, expected)
 
 
@@ -154,9 +152,7 @@ def test_degenerate_hulls():
     ]
     pts, c = _batch(cases)
     got = support_hull_centroid(pts, c, fb)
-    expected = torch.tensor(
-        [[7.0, -7.0], [1.0, 1.0], [0.5, 0.5], [4 / 3, 4 / 3], [1.0, 0.0], [0.2, 0.15]]
-    )
+    expected = torch.tensor([[7.0, -7.0], [1.0, 1.0], [0.5, 0.5], [4 / 3, 4 / 3], [1.0, 0.0], [0.2, 0.15]])
     torch.testing.assert_close(got, expected)
     area, _, _ = support_hull_area_centroid(pts, c)
     torch.testing.assert_close(area[:5], torch.zeros(5))
@@ -290,8 +286,9 @@ def test_forbid_host_sync_guard_works():
 
 
 def test_support_hull_polygon_walks_the_hull_counter_clockwise():
-    pts = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.5, 0.5], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.2, 0.1]],
-                       dtype=torch.float64)
+    pts = torch.tensor(
+        [[0.0, 0.0], [1.0, 0.0], [0.5, 0.5], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.2, 0.1]], dtype=torch.float64
+    )
     contact = torch.tensor([True, True, True, True, True, True, False])
     poly = support_hull_polygon(pts, contact)
     assert poly.tolist() == [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]  # interior, duplicate, lifted: out

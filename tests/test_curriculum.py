@@ -13,8 +13,13 @@ from sts_gym.sts.curriculum import AssistCurriculum, num_levels_for
 
 GATE = 1.2706
 UP, DOWN = 1.30, 1.00  # head heights of a success / a failure
-OLD_STATE = {"f_max": 60.0, "beta_max": 0.86, "window_buffer": [True] * 3 + [False] * 32, "window_count": 3,
-             "num_passes": 7}  # the single-gate curriculum after 7 passes of beta_step 0.02
+OLD_STATE = {
+    "f_max": 60.0,
+    "beta_max": 0.86,
+    "window_buffer": [True] * 3 + [False] * 32,
+    "window_count": 3,
+    "num_passes": 7,
+}  # the single-gate curriculum after 7 passes of beta_step 0.02
 
 
 def _cur(num_envs=35, **kw):
@@ -247,15 +252,36 @@ def test_global_window_matches_a_reference_ring_buffer():
 
 
 # ---- lanes
-@pytest.mark.parametrize("level,lanes", [(0, [0]), (4, [0]), (5, [0, 1]), (6, [0, 1, 2, 3]), (7, list(range(6))),
-                                         (8, list(range(8))), (9, list(range(1, 8))), (20, list(range(1, 8)))])
+@pytest.mark.parametrize(
+    "level,lanes",
+    [
+        (0, [0]),
+        (4, [0]),
+        (5, [0, 1]),
+        (6, [0, 1, 2, 3]),
+        (7, list(range(6))),
+        (8, list(range(8))),
+        (9, list(range(1, 8))),
+        (20, list(range(1, 8))),
+    ],
+)
 def test_table_1_lanes_of_the_default_levels(level, lanes):
     assert _cur(1).lanes_of_level[level].nonzero().flatten().tolist() == lanes
 
 
-@pytest.mark.parametrize("f,lanes", [(101.0, [0]), (100.0, [0, 1]), (81.0, [0, 1]), (80.0, [0, 1, 2, 3]),
-                                     (60.0, list(range(6))), (40.0, list(range(8))), (20.0, list(range(1, 8))),
-                                     (0.0, list(range(1, 8)))])
+@pytest.mark.parametrize(
+    "f,lanes",
+    [
+        (101.0, [0]),
+        (100.0, [0, 1]),
+        (81.0, [0, 1]),
+        (80.0, [0, 1, 2, 3]),
+        (60.0, list(range(6))),
+        (40.0, list(range(8))),
+        (20.0, list(range(1, 8))),
+        (0.0, list(range(1, 8))),
+    ],
+)
 def test_table_1_boundaries(f, lanes):
     assert _lanes(_cur(1, f_max_init=f)) == lanes  # level 0 at F = f
 
@@ -292,8 +318,10 @@ def test_cfg_object_and_overrides():
     assert cur.window == 5 and cur.required_successes == 4 and _lanes(cur) == [0]
     _finish(cur, [True, True, True, True, False])
     assert cur.f_max.tolist() == [100.0] * 5
+
     class Cfg:  # legged_gym-style config class, and a mapping
         f_max_step = 50.0
+
     assert AssistCurriculum(2, "cpu", Cfg).f_of_level[:5].tolist() == [200.0, 150.0, 100.0, 50.0, 0.0]
     assert AssistCurriculum(2, "cpu", {"mode": "global", "window": 7}).window == 7
     with pytest.raises(TypeError):
@@ -358,8 +386,9 @@ def test_load_state_dict_rejects_another_curriculum():
         _cur(4).load_state_dict(_cur(4, beta_step=0.04).state_dict())
 
 
-@pytest.mark.parametrize("f,beta,level", [(200.0, 1.0, 0), (100.0, 0.9, 5), (95.0, 0.9, 5), (0.0, 0.7, 15),
-                                          (0.0, 0.6, 20)])
+@pytest.mark.parametrize(
+    "f,beta,level", [(200.0, 1.0, 0), (100.0, 0.9, 5), (95.0, 0.9, 5), (0.0, 0.7, 15), (0.0, 0.6, 20)]
+)
 def test_old_single_gate_state_loads_at_the_nearest_level(f, beta, level):
     cur = _cur(4)
     cur.load_state_dict({**OLD_STATE, "f_max": f, "beta_max": beta})
@@ -390,8 +419,11 @@ def test_state_trained_to_another_beta_floor_is_evaluated_at_it():
     trained.level.fill_(trained.top_level)
     cur = _cur(4, beta_step=0.04)
     assert cur.num_levels == trained.num_levels and cur.eval_beta_max() == pytest.approx(0.6)
-    with pytest.warns(UserWarning, match=r"lowers beta 1 -> 0.7, this config's 1 -> 0.6: it is evaluated at "
-                                         r"beta_max 0.7.*--set curriculum.beta_min=0.7"):
+    with pytest.warns(
+        UserWarning,
+        match=r"lowers beta 1 -> 0.7, this config's 1 -> 0.6: it is evaluated at "
+        r"beta_max 0.7.*--set curriculum.beta_min=0.7",
+    ):
         cur.load_state_dict(json.loads(json.dumps(trained.state_dict())))
     assert cur.eval_beta_max() == pytest.approx(0.7)
     cur.freeze()
@@ -439,16 +471,26 @@ def test_log_dict_keys_and_level_fractions():
     _finish(cur, [True] * 4 + [False] * 4)
     log = cur.log_dict()
     levels = {f"Curriculum_levels/level_{k:02d}" for k in range(cur.num_levels)}
-    assert set(log) >= levels | {f"Curriculum/{k}" for k in ("f_max", "beta_max", "level_mean", "level_max",
-                                                              "top_level_fraction", "highest_lane_mean",
-                                                              "gate_success_rate")}
+    assert set(log) >= levels | {
+        f"Curriculum/{k}"
+        for k in (
+            "f_max",
+            "beta_max",
+            "level_mean",
+            "level_max",
+            "top_level_fraction",
+            "highest_lane_mean",
+            "gate_success_rate",
+        )
+    }
     assert all(isinstance(v, torch.Tensor) and v.dim() == 0 and v.is_floating_point() for v in log.values())
     assert sum(float(log[k]) for k in levels) == pytest.approx(1.0)
     assert float(log["Curriculum_levels/level_01"]) == 0.5 and float(log["Curriculum/level_max"]) == 1.0
     assert float(log["Curriculum/highest_lane_mean"]) == 4.0 and float(log["Curriculum/f_max"]) == 70.0
     assert "Curriculum/window_fill" not in log
     assert {"Curriculum/window_fill", "Curriculum/window_pass_rate", "Curriculum/num_passes"} <= set(
-        _cur(4, mode="global").log_dict())
+        _cur(4, mode="global").log_dict()
+    )
 
 
 def test_gate_success_rate_is_since_the_last_log():
@@ -487,8 +529,9 @@ def _probe_cur(n=4, share=1.0, **kw):
 
 
 def _begin(cur, mask=None, generator=None):
-    cur.begin_episodes(torch.ones(cur.num_envs, dtype=torch.bool) if mask is None else torch.as_tensor(mask),
-                       generator=generator)
+    cur.begin_episodes(
+        torch.ones(cur.num_envs, dtype=torch.bool) if mask is None else torch.as_tensor(mask), generator=generator
+    )
 
 
 def test_a_probe_runs_at_the_final_condition_once_its_env_has_passed_the_gate():

@@ -40,8 +40,25 @@ SMALL = ["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", str(STEP
 def logdir(tmp_path_factory):
     """A run of g1_sts trained for 2 PPO iterations on CPU with 4 envs (train.py's code path)."""
     root = tmp_path_factory.mktemp("logs")
-    train(get_args(["--task", "g1_sts", "--num_envs", "4", "--max_iterations", "2", "--seed", "3", "--device", "cpu",
-                    "--headless", "--logdir", str(root)]))
+    train(
+        get_args(
+            [
+                "--task",
+                "g1_sts",
+                "--num_envs",
+                "4",
+                "--max_iterations",
+                "2",
+                "--seed",
+                "3",
+                "--device",
+                "cpu",
+                "--headless",
+                "--logdir",
+                str(root),
+            ]
+        )
+    )
     return root
 
 
@@ -69,8 +86,16 @@ def test_cli_writes_table3_json(cli_runs):
     assert data["summary"]["lanes"]["0"]["n_trials"] == 1
     trials = data["trials"]
     assert trials["lane"] == [0, 1]
-    for key in ("pose_index", "seat_height", "terminated", "success", "steps", *metrics.METRIC_KEYS[2:],
-                "t_rise_start_s", "rise_s"):
+    for key in (
+        "pose_index",
+        "seat_height",
+        "terminated",
+        "success",
+        "steps",
+        *metrics.METRIC_KEYS[2:],
+        "t_rise_start_s",
+        "rise_s",
+    ):
         assert len(trials[key]) == 2, key
     assert all(1 <= n <= STEPS for n in trials["steps"])
     assert data["trials"]["success"] == [False, False]  # 1 s of an untrained policy cannot stand
@@ -82,8 +107,13 @@ def test_cli_writes_table3_json(cli_runs):
     assert data["summary"]["overall"]["success_released_test_pct"] == 0.0
     assert data["joints_at_clip_rising"] == {}  # no trial reached the gate: no rise to describe
     assert "Success by the paper's released evaluator's test" in md
-    assert sum(data["failures"][c] for c in ("fell_before_gate", "fell_after_gate", "never_reached_gate",
-                                             "unbalanced_final_second")) == 2
+    assert (
+        sum(
+            data["failures"][c]
+            for c in ("fell_before_gate", "fell_after_gate", "never_reached_gate", "unbalanced_final_second")
+        )
+        == 2
+    )
     assert len(trials["failure"]) == 2 and None not in trials["failure"]
     assert "Why the 2 trials that are not successes fail:" in md
     with open(data["files"]["json"]) as f:
@@ -134,8 +164,9 @@ def test_beta_max_runs_the_same_trials_at_another_bound_beside_the_protocols_fil
     out = Path(protocol_run["files"]["json"]).parent
     before = Path(protocol_run["files"]["json"]).read_bytes()
     beta = 0.35
-    data = evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(out),
-                          "--beta-max", str(beta)])
+    data = evaluate_main(
+        [*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(out), "--beta-max", str(beta)]
+    )
     assert Path(data["files"]["json"]).name == "evaluation_model_1_beta_0.35_seed5_lanes2_resets1_steps30.json"
     assert Path(protocol_run["files"]["json"]).read_bytes() == before
     assert protocol_run["protocol"]["beta_max_from"] == "checkpoint"
@@ -149,8 +180,20 @@ def test_beta_max_runs_the_same_trials_at_another_bound_beside_the_protocols_fil
 
 def test_evaluations_of_two_checkpoints_of_a_run_keep_both_files(logdir, capsys):
     """The files' names carry the checkpoint and the flags off the protocol (both used to be evaluation.json)."""
-    small = ["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "3", "--logdir", str(logdir),
-             "--load_run", "-1"]
+    small = [
+        "--device",
+        "cpu",
+        "--lanes",
+        "1",
+        "--resets",
+        "1",
+        "--steps",
+        "3",
+        "--logdir",
+        str(logdir),
+        "--load_run",
+        "-1",
+    ]
     first = evaluate_main([*small, "--checkpoint", "1"])
     second = evaluate_main([*small, "--checkpoint", "0", "--seed", "4"])
     assert Path(first["files"]["json"]).name == "evaluation_model_1_lanes1_resets1_steps3.json"
@@ -162,8 +205,7 @@ def test_evaluations_of_two_checkpoints_of_a_run_keep_both_files(logdir, capsys)
     assert again["files"] == first["files"] and again["trials"] == first["trials"]
 
 
-def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(logdir, tmp_path, capsys,
-                                                                               monkeypatch):
+def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(logdir, tmp_path, capsys, monkeypatch):
     """Two runs' model_1.pt evaluated into one --out (or other --set overrides): the file there is kept."""
     from sts_gym.scripts import evaluate as evaluate_script
 
@@ -176,15 +218,18 @@ def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(l
     kept = evaluate_main([*small, "--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1"])
     before = Path(kept["files"]["json"]).read_bytes()
     monkeypatch.setattr(evaluate_script, "evaluate", lambda *a, **k: pytest.fail("evaluated anyway"))
-    for flags in (["--logdir", str(tmp_path / "logs"), "--load_run", "other_run", "--checkpoint", "1"],
-                  ["--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1", "--set", "sim.nconmax=60"]):
+    for flags in (
+        ["--logdir", str(tmp_path / "logs"), "--load_run", "other_run", "--checkpoint", "1"],
+        ["--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1", "--set", "sim.nconmax=60"],
+    ):
         with pytest.raises(SystemExit) as e:
             evaluate_main([*small, *flags])
         assert e.value.code == 2
         line = capsys.readouterr().err.strip().splitlines()[-1]
         assert line.startswith(f"error: {kept['files']['json']} holds another evaluation (")
-        assert line.endswith("is kept: pass --out <another folder> to write this one beside it, or remove that file "
-                             "to replace it")
+        assert line.endswith(
+            "is kept: pass --out <another folder> to write this one beside it, or remove that file to replace it"
+        )
         assert Path(kept["files"]["json"]).read_bytes() == before
 
 
@@ -212,10 +257,12 @@ def test_streaming_sums_match_metrics_on_the_full_trajectory(traced):
         "t_stand_s": metrics.t_stand(tr["head_height"], p.head_gate, dt, alive),
     }
     cp = torch.stack([capture_point(tr["com"][t], tr["com_vel"][t]) for t in range(len(alive))])
-    inside = torch.stack([
-        point_in_support_polygon(cp[t], tr["touch_pos"][t, :, :8, :2], tr["foot_corner_contact"][t])
-        for t in range(len(alive))
-    ])
+    inside = torch.stack(
+        [
+            point_in_support_polygon(cp[t], tr["touch_pos"][t, :, :8, :2], tr["foot_corner_contact"][t])
+            for t in range(len(alive))
+        ]
+    )
     expected["capture_inside"] = metrics.capture_point_inside_fraction(inside, alive)
     for k, v in expected.items():
         torch.testing.assert_close(r.per_trial[k], v.float(), equal_nan=True, msg=k)
@@ -246,13 +293,19 @@ def test_final_second_figures_match_the_trajectory(traced):
     whole = (window.sum(dim=0) == final) if len(alive) == TRACE_STEPS else torch.zeros(2, dtype=torch.bool)
     tilt = torch.stack([released_tilt(tr["pelvis_quat"][t]) for t in range(start, len(alive))])
     cp = torch.stack([capture_point(tr["com"][t], tr["com_vel"][t]) for t in range(start, len(alive))])
-    inside = torch.stack([point_in_support_polygon(cp[i], tr["touch_pos"][start + i, :, :8, :2],
-                                                   tr["foot_corner_contact"][start + i]) for i in range(len(cp))])
+    inside = torch.stack(
+        [
+            point_in_support_polygon(cp[i], tr["touch_pos"][start + i, :, :8, :2], tr["foot_corner_contact"][start + i])
+            for i in range(len(cp))
+        ]
+    )
     nan = torch.full((2,), math.nan)
-    torch.testing.assert_close(r.per_trial["released_tilt_final_max"], torch.where(whole, tilt.max(dim=0).values, nan),
-                               equal_nan=True)
-    torch.testing.assert_close(r.per_trial["capture_inside_final"],
-                               torch.where(whole, inside.float().mean(dim=0), nan), equal_nan=True)
+    torch.testing.assert_close(
+        r.per_trial["released_tilt_final_max"], torch.where(whole, tilt.max(dim=0).values, nan), equal_nan=True
+    )
+    torch.testing.assert_close(
+        r.per_trial["capture_inside_final"], torch.where(whole, inside.float().mean(dim=0), nan), equal_nan=True
+    )
     assert r.released_test["our_successes"] == int(r.success.sum()) == 0
     assert r.released_test["pelvis_tilt_final_max_of_ours_rad"] is None
 
@@ -272,14 +325,28 @@ def test_failure_causes_say_why_each_trial_is_not_a_success():
     success = torch.tensor([True, False, False, False, False, False])
     terminated = torch.tensor([False, True, True, False, False, False])
     reached = torch.tensor([True, False, True, False, True, True])
-    steps = {"head_low": torch.tensor([0, 3, 0, 50, 2, 0]), "com_fast": torch.tensor([0, 0, 9, 0, 1, 4]),
-             "tilted": torch.tensor([0, 0, 0, 50, 0, 4])}
+    steps = {
+        "head_low": torch.tensor([0, 3, 0, 50, 2, 0]),
+        "com_fast": torch.tensor([0, 0, 9, 0, 1, 4]),
+        "tilted": torch.tensor([0, 0, 0, 50, 0, 4]),
+    }
     codes, parts, counts = failure_causes(success, terminated, reached, steps)
-    assert codes == [None, "fell_before_gate", "fell_after_gate", "never_reached_gate", "unbalanced_final_second",
-                     "unbalanced_final_second"]
+    assert codes == [
+        None,
+        "fell_before_gate",
+        "fell_after_gate",
+        "never_reached_gate",
+        "unbalanced_final_second",
+        "unbalanced_final_second",
+    ]
     assert parts == [None, None, None, None, ["head_low", "com_fast"], ["com_fast", "tilted"]]
-    assert counts == {"fell_before_gate": 1, "fell_after_gate": 1, "never_reached_gate": 1,
-                      "unbalanced_final_second": 2, "unbalanced_parts": {"head_low": 1, "com_fast": 2, "tilted": 1}}
+    assert counts == {
+        "fell_before_gate": 1,
+        "fell_after_gate": 1,
+        "never_reached_gate": 1,
+        "unbalanced_final_second": 2,
+        "unbalanced_parts": {"head_low": 1, "com_fast": 2, "tilted": 1},
+    }
 
 
 def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_test():
@@ -305,7 +372,10 @@ def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_t
     assert codes == ["unbalanced_final_second", "never_reached_gate"]
     assert parts == [["com_fast"], None]
     assert {k: v.tolist() for k, v in acc.final_failing_steps.items()} == {
-        "head_low": [0.0, 2.0], "com_fast": [1.0, 0.0], "tilted": [0.0, 2.0]}
+        "head_low": [0.0, 2.0],
+        "com_fast": [1.0, 0.0],
+        "tilted": [0.0, 2.0],
+    }
     assert counts["unbalanced_parts"] == {"head_low": 0, "com_fast": 1, "tilted": 0}
 
 
@@ -314,27 +384,51 @@ def test_the_markdown_says_why_the_failed_trials_fail():
 
     row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
     empty = torch.zeros(2)
-    failures = {"fell_before_gate": 3, "fell_after_gate": 2, "never_reached_gate": 0, "unbalanced_final_second": 4,
-                "unbalanced_parts": {"head_low": 1, "com_fast": 3, "tilted": 2}}
-    result = EvalResult(summary={"lanes": {"0": row}, "overall": row}, per_trial={}, lane=empty, pose_index=empty,
-                        seat_height=empty, terminated=empty, success=empty, steps=empty, lane_heights=[0.3],
-                        failure=[None, "fell_before_gate"], unbalanced_parts=[None, None], failures=failures,
-                        meta={"protocol": {"com_speed_max": 0.15, "trunk_tilt_max": 0.4}})
-    assert ("Why the 9 trials that are not successes fail: 5 fell (3 before their head first reached the gate, 2 "
-            "after), 0 ran to the end without reaching it, 4 stood but were not balanced through the final second "
-            "(head at or below the gate in 1, COM speed at or above 0.15 m/s in 3, trunk tilt at or above 0.4 rad in 2 "
-            "at some step of it; a trial can count under several)") in result.markdown()
+    failures = {
+        "fell_before_gate": 3,
+        "fell_after_gate": 2,
+        "never_reached_gate": 0,
+        "unbalanced_final_second": 4,
+        "unbalanced_parts": {"head_low": 1, "com_fast": 3, "tilted": 2},
+    }
+    result = EvalResult(
+        summary={"lanes": {"0": row}, "overall": row},
+        per_trial={},
+        lane=empty,
+        pose_index=empty,
+        seat_height=empty,
+        terminated=empty,
+        success=empty,
+        steps=empty,
+        lane_heights=[0.3],
+        failure=[None, "fell_before_gate"],
+        unbalanced_parts=[None, None],
+        failures=failures,
+        meta={"protocol": {"com_speed_max": 0.15, "trunk_tilt_max": 0.4}},
+    )
+    assert (
+        "Why the 9 trials that are not successes fail: 5 fell (3 before their head first reached the gate, 2 "
+        "after), 0 ran to the end without reaching it, 4 stood but were not balanced through the final second "
+        "(head at or below the gate in 1, COM speed at or above 0.15 m/s in 3, trunk tilt at or above 0.4 rad in 2 "
+        "at some step of it; a trial can count under several)"
+    ) in result.markdown()
     data = result.to_json()
     assert data["failures"] == failures and data["trials"]["failure"] == [None, "fell_before_gate"]
-    result.failures = {**failures, "fell_before_gate": 0, "fell_after_gate": 0, "unbalanced_final_second": 0,
-                       "unbalanced_parts": {"head_low": 0, "com_fast": 0, "tilted": 0}}
+    result.failures = {
+        **failures,
+        "fell_before_gate": 0,
+        "fell_after_gate": 0,
+        "unbalanced_final_second": 0,
+        "unbalanced_parts": {"head_low": 0, "com_fast": 0, "tilted": 0},
+    }
     assert "Every trial is a success." in result.markdown()
 
 
 def test_released_tilt_is_the_larger_of_pelvis_roll_and_pitch():
     half = lambda a: (math.cos(a / 2), math.sin(a / 2))  # noqa: E731
-    quats = torch.tensor([[1.0, 0.0, 0.0, 0.0], [half(0.3)[0], 0.0, half(0.3)[1], 0.0],
-                          [half(-0.2)[0], half(-0.2)[1], 0.0, 0.0]])
+    quats = torch.tensor(
+        [[1.0, 0.0, 0.0, 0.0], [half(0.3)[0], 0.0, half(0.3)[1], 0.0], [half(-0.2)[0], half(-0.2)[1], 0.0, 0.0]]
+    )
     torch.testing.assert_close(released_tilt(quats), torch.tensor([0.0, 0.3, 0.2]))
 
 
@@ -421,13 +515,22 @@ def test_the_markdown_names_the_two_parts_of_t_stand_and_the_joints_mostly_at_th
     empty = torch.zeros(2)
     result = EvalResult(
         summary={"lanes": {"0": row(1.2, 4.4), "1": row(0.8, 1.8)}, "overall": row(1.0, 3.1)},
-        per_trial={}, lane=empty, pose_index=empty, seat_height=empty, terminated=empty, success=empty, steps=empty,
-        lane_heights=[0.3, 0.4], joints_at_clip_rising={"knee": 0.93, "hip": 0.25, "ankle": 0.24},
+        per_trial={},
+        lane=empty,
+        pose_index=empty,
+        seat_height=empty,
+        terminated=empty,
+        success=empty,
+        steps=empty,
+        lane_heights=[0.3, 0.4],
+        joints_at_clip_rising={"knee": 0.93, "hip": 0.25, "ankle": 0.24},
         meta={"protocol": {"rise_start_m": 0.02}},
     )
     note = result.markdown().split("\n\n")[-1]
-    assert note.startswith("t_stand in two parts (means, seconds): until the head is 2 cm above its seated start 1.00, "
-                           "then to the gate 3.10 (per lane: 1.20 + 4.40 / 0.80 + 1.80)")
+    assert note.startswith(
+        "t_stand in two parts (means, seconds): until the head is 2 cm above its seated start 1.00, "
+        "then to the gate 3.10 (per lane: 1.20 + 4.40 / 0.80 + 1.80)"
+    )
     assert note.endswith("in this share of the steps: knee 93%, hip 25%")  # ankle, below a quarter, left out
     result.summary["overall"]["rise_s"] = math.nan  # no trial rose to the gate: no note
     assert "t_stand in two parts" not in result.markdown()
@@ -466,9 +569,11 @@ def test_mujoco_c_sim_has_the_batched_sim_interface():
 
     mjm = mujoco.MjModel.from_xml_path(str(default_model_path()))
     a, b = BatchedSim(mjm, 3, "cpu"), MujocoCSim(mjm, 3, "cpu", num_threads=2)
-    names = ("qpos qvel ctrl qacc qacc_warmstart qfrc_applied xfrc_applied xpos xquat xipos site_xpos site_xmat "
-             "geom_xpos subtree_com cvel sensordata actuator_force time nacon nefc overflow contact_geom "
-             "contact_worldid contact_dist").split()
+    names = (
+        "qpos qvel ctrl qacc qacc_warmstart qfrc_applied xfrc_applied xpos xquat xipos site_xpos site_xmat "
+        "geom_xpos subtree_com cvel sensordata actuator_force time nacon nefc overflow contact_geom "
+        "contact_worldid contact_dist"
+    ).split()
     for n in names:
         assert getattr(a, n).shape == getattr(b, n).shape and getattr(a, n).dtype == getattr(b, n).dtype, n
     assert a.model_fields["geom_pos"].shape == b.model_fields["geom_pos"].shape
@@ -525,15 +630,19 @@ def test_more_lanes_than_the_library_has(logdir, capsys):
     library = np.load(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT))
     n = len(json.loads(str(library["meta"]))["lane_heights"])
     with pytest.raises(SystemExit) as e:
-        evaluate_main(["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir),
-                       "--load_run", "-1"])
+        evaluate_main(
+            ["--device", "cpu", "--lanes", str(n + 1), "--resets", "1", "--logdir", str(logdir), "--load_run", "-1"]
+        )
     assert e.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
-        f"error: --lanes must be in 1..{n} (the pose library's lanes), got {n + 1}")
+        f"error: --lanes must be in 1..{n} (the pose library's lanes), got {n + 1}"
+    )
 
 
-@pytest.mark.parametrize("damage, fault", [("garbage", "is corrupt or unreadable"),
-                                           ("nan_seat", "is corrupt: seat_height holds NaN/inf in 1 of")])
+@pytest.mark.parametrize(
+    "damage, fault",
+    [("garbage", "is corrupt or unreadable"), ("nan_seat", "is corrupt: seat_height holds NaN/inf in 1 of")],
+)
 def test_a_corrupt_pose_library_is_one_error_line(logdir, tmp_path, capsys, damage, fault):
     env_cfg, _ = task_registry.get_cfgs("g1_sts")
     path = tmp_path / "poses.npz"
@@ -544,8 +653,19 @@ def test_a_corrupt_pose_library_is_one_error_line(logdir, tmp_path, capsys, dama
         arrays["seat_height"][5] = np.nan
         save_library({**arrays, "meta": meta}, path)
     with pytest.raises(SystemExit) as e:
-        evaluate_main([*SMALL, "--logdir", str(logdir), "--load_run", "-1", "--out", str(tmp_path / "eval"),
-                       "--set", f"asset.pose_library={path}"])
+        evaluate_main(
+            [
+                *SMALL,
+                "--logdir",
+                str(logdir),
+                "--load_run",
+                "-1",
+                "--out",
+                str(tmp_path / "eval"),
+                "--set",
+                f"asset.pose_library={path}",
+            ]
+        )
     assert e.value.code == 2
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith(f"error: pose library {path} {fault}") and "make_pose_library.py" in line
@@ -557,8 +677,26 @@ def test_ablate_tables_given_runs(cli_runs, tmp_path):
 
     ckpt = cli_runs[0]["checkpoint"]
     run = str(Path(ckpt).parent)
-    data = ablate_main(["--device", "cpu", "--variants", "full", "cop_off", "--runs", f"full={run}",
-                        f"cop_off={ckpt}", "--lanes", "1", "--resets", "1", "--steps", "10", "--out", str(tmp_path)])
+    data = ablate_main(
+        [
+            "--device",
+            "cpu",
+            "--variants",
+            "full",
+            "cop_off",
+            "--runs",
+            f"full={run}",
+            f"cop_off={ckpt}",
+            "--lanes",
+            "1",
+            "--resets",
+            "1",
+            "--steps",
+            "10",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert list(data["variants"]) == ["full", "cop_off"]
     assert data["variants"]["cop_off"]["checkpoint"] == ckpt and data["variants"]["full"]["checkpoint"] == ckpt
     lines = (tmp_path / "ablation.md").read_text().splitlines()

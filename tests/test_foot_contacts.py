@@ -24,8 +24,9 @@ def _colliding(m: mujoco.MjModel, body: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def sphere_env():
-    env, _ = task_registry.make_env("g1_sts", args=get_args(
-        ["--num_envs", "2", "--device", "cpu", "--set", "asset.foot_contacts=released_spheres"]))
+    env, _ = task_registry.make_env(
+        "g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu", "--set", "asset.foot_contacts=released_spheres"])
+    )
     return env
 
 
@@ -56,8 +57,17 @@ def test_released_spheres_replace_only_the_foot_collisions(sphere_env):
     # every other geom is the file's, unchanged and in the same order
     feet = [m.body(f).id for f in FEET]
     mine, theirs = ~np.isin(m.geom_bodyid, feet), ~np.isin(as_file.geom_bodyid, feet)
-    for field in ("geom_bodyid", "geom_type", "geom_size", "geom_pos", "geom_contype", "geom_conaffinity",
-                  "geom_friction", "geom_priority", "geom_solref"):
+    for field in (
+        "geom_bodyid",
+        "geom_type",
+        "geom_size",
+        "geom_pos",
+        "geom_contype",
+        "geom_conaffinity",
+        "geom_friction",
+        "geom_priority",
+        "geom_solref",
+    ):
         np.testing.assert_array_equal(getattr(m, field)[mine], getattr(as_file, field)[theirs], err_msg=field)
     np.testing.assert_allclose(sole_heights(m, FEET), sole_heights(as_file, FEET), atol=1e-3)
 
@@ -69,8 +79,11 @@ def test_standing_on_spheres_the_floor_touches_only_them(sphere_env):
     mujoco.mj_forward(m, d)
     floor = m.geom("floor").id
     sphere_ids = {int(g) for f in FEET for g in _colliding(m, f)}
-    touching = {int(c.geom[0]) if c.geom[1] == floor else int(c.geom[1])
-                for c in d.contact[:d.ncon] if floor in (c.geom[0], c.geom[1])}
+    touching = {
+        int(c.geom[0]) if c.geom[1] == floor else int(c.geom[1])
+        for c in d.contact[: d.ncon]
+        if floor in (c.geom[0], c.geom[1])
+    }
     assert touching and touching <= sphere_ids
     # priority 1 over the floor: the contact's friction is the spheres' 0.6, not the larger of the two (0.9)
     frictions = [d.contact[i].friction[0] for i in range(d.ncon) if floor in d.contact[i].geom]
@@ -87,8 +100,9 @@ def test_an_env_on_spheres_steps_and_the_feet_carry_load(sphere_env):
 
 def test_an_unknown_foot_contact_set_is_refused_with_the_known_ones():
     with pytest.raises(TaskConfigError, match="names no foot contact set; known: model, released_spheres"):
-        task_registry.make_env("g1_sts", args=get_args(
-            ["--num_envs", "1", "--device", "cpu", "--set", "asset.foot_contacts=spheres"]))
+        task_registry.make_env(
+            "g1_sts", args=get_args(["--num_envs", "1", "--device", "cpu", "--set", "asset.foot_contacts=spheres"])
+        )
 
 
 def test_spheres_that_would_move_the_sole_are_refused():
@@ -104,6 +118,9 @@ def test_bad_foot_sphere_values_name_the_set():
         FootSpheres.from_config("mine", {"centres": [[0, 0, -0.03]], "radius": 0.005, "frction": [0.6, 0, 0]})
     # a config's lists (as JSON gives them back) make the same spheres as the robot's tuples
     from dataclasses import asdict
-    as_json = {k: [list(c) for c in v] if k == "centres" else list(v) if isinstance(v, tuple) else v
-               for k, v in asdict(RELEASED_FOOT_SPHERES).items()}
+
+    as_json = {
+        k: [list(c) for c in v] if k == "centres" else list(v) if isinstance(v, tuple) else v
+        for k, v in asdict(RELEASED_FOOT_SPHERES).items()
+    }
     assert FootSpheres.from_config("released_spheres", as_json) == RELEASED_FOOT_SPHERES

@@ -32,8 +32,7 @@ def make_env(n: int = N, **push):
     cfg, _ = task_registry.get_cfgs("g1_stand")
     for key, value in push.items():
         setattr(cfg.push, key, value)
-    env, _ = task_registry.make_env("g1_stand", args=get_args(["--num_envs", str(n), "--device", "cpu"]),
-                                    env_cfg=cfg)
+    env, _ = task_registry.make_env("g1_stand", args=get_args(["--num_envs", str(n), "--device", "cpu"]), env_cfg=cfg)
     return env
 
 
@@ -135,12 +134,23 @@ def test_the_servos_hold_standing_references_up_without_pushes_or_assist():
     assert (env.sim.xfrc_applied == 0).all()
 
 
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
     logdir = tmp_path_factory.mktemp("stand_logs")
-    args = train_script.parse_args(["--task=g1_stand", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2",
-                                    "--headless", "--logdir", str(logdir)])
+    args = train_script.parse_args(
+        [
+            "--task=g1_stand",
+            "--device",
+            "cpu",
+            "--num_envs",
+            "4",
+            "--max_iterations",
+            "2",
+            "--headless",
+            "--logdir",
+            str(logdir),
+        ]
+    )
     train_script.train(args)
     return logdir
 
@@ -153,8 +163,24 @@ def test_train_two_iterations_on_the_cpu_writes_a_checkpoint(trained):
 
 
 def _play(trained: Path, out: Path, *extra: str) -> dict:
-    return play_script.play(play_script.parse_args(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained),
-                                                    "--device", "cpu", "--seconds", "0.1", "--out", str(out), *extra]))
+    return play_script.play(
+        play_script.parse_args(
+            [
+                "--task=g1_stand",
+                "--load_run",
+                "-1",
+                "--logdir",
+                str(trained),
+                "--device",
+                "cpu",
+                "--seconds",
+                "0.1",
+                "--out",
+                str(out),
+                *extra,
+            ]
+        )
+    )
 
 
 def test_play_exports_the_policy(trained, tmp_path, capsys, env):
@@ -214,20 +240,36 @@ def test_evaluation_options_of_another_task_are_a_clear_error(env):
         env.set_evaluation_mode(push_force=-1.0)
 
 
-@pytest.mark.parametrize("task,flag,applies_to", [("g1_stand", ["--lane", "3"], "g1_sts"),
-                                                  ("g1_sts", ["--push_force", "50"], "g1_stand")])
+@pytest.mark.parametrize(
+    "task,flag,applies_to", [("g1_stand", ["--lane", "3"], "g1_sts"), ("g1_sts", ["--push_force", "50"], "g1_stand")]
+)
 def test_play_rejects_a_flag_of_another_task_before_building_anything(tmp_path, task, flag, applies_to):
-    args = play_script.parse_args([f"--task={task}", "--load_run", "-1", "--logdir", str(tmp_path), "--device", "cpu",
-                                   "--no-video", *flag])
+    args = play_script.parse_args(
+        [f"--task={task}", "--load_run", "-1", "--logdir", str(tmp_path), "--device", "cpu", "--no-video", *flag]
+    )
     message = f"{flag[0]} does not apply to --task={task}.*{applies_to}"
     with pytest.raises(UnsupportedEvaluationOption, match=message):
         play_script.play(args)
 
 
 def test_play_script_names_a_flag_of_another_task_in_one_line(tmp_path):
-    r = subprocess.run([sys.executable, str(Path(play_script.__file__)), "--task=g1_stand", "--lane", "2",
-                        "--device", "cpu", "--no-video", "--logdir", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(Path(play_script.__file__)),
+            "--task=g1_stand",
+            "--lane",
+            "2",
+            "--device",
+            "cpu",
+            "--no-video",
+            "--logdir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: --lane does not apply to --task=g1_stand")
 
@@ -249,17 +291,43 @@ def test_evaluation_mode_gives_every_env_its_own_force():
     assert env.push_magnitude.tolist() == [5.0, 6.0, 7.0, 8.0]
     env.set_evaluation_mode(push_force=40)  # play.py's scalar form
     assert env.push_magnitude.tolist() == [40.0] * N
-    for bad, message in (([10.0, -5.0], r"got \[-5.0\]"), ([], "shape"), ([[1.0], [2.0]], "1-D"),
-                         ([1.0, float("nan")], "finite")):
+    for bad, message in (
+        ([10.0, -5.0], r"got \[-5.0\]"),
+        ([], "shape"),
+        ([[1.0], [2.0]], "1-D"),
+        ([1.0, float("nan")], "finite"),
+    ):
         with pytest.raises(ValueError, match=message):
             env.set_evaluation_mode(push_force=bad)
 
 
 def _sweep(trained: Path, out: Path, *extra: str) -> dict:
     """Two forces x 1 trial for 0.3 s, a push every 0.1 s (so that pushes come within it)."""
-    return evaluate_main(["--task=g1_stand", "--load_run", "-1", "--logdir", str(trained), "--device", "cpu",
-                          "--forces", "0", "200", "--resets", "1", "--seconds", "0.3", "--out", str(out),
-                          "--set", "push.interval_s=(0.1, 0.1)", "--set", "push.duration_s=0.04", *extra])
+    return evaluate_main(
+        [
+            "--task=g1_stand",
+            "--load_run",
+            "-1",
+            "--logdir",
+            str(trained),
+            "--device",
+            "cpu",
+            "--forces",
+            "0",
+            "200",
+            "--resets",
+            "1",
+            "--seconds",
+            "0.3",
+            "--out",
+            str(out),
+            "--set",
+            "push.interval_s=(0.1, 0.1)",
+            "--set",
+            "push.duration_s=0.04",
+            *extra,
+        ]
+    )
 
 
 @pytest.mark.parametrize("backend", ["warp", "mujoco"])
@@ -276,8 +344,9 @@ def test_evaluate_sweeps_pushes_and_writes_the_table(trained, tmp_path, backend)
     trials = data["trials"]
     assert trials["force_N"] == [0.0, 200.0]
     assert trials["pushes"][0] == 0 and trials["pushes"][1] >= 1  # 0 N pushes nothing
-    for survived, fall, steps, tilt in zip(trials["survived"], trials["fall_time_s"], trials["steps"],
-                                           trials["max_tilt_rad"]):
+    for survived, fall, steps, tilt in zip(
+        trials["survived"], trials["fall_time_s"], trials["steps"], trials["max_tilt_rad"]
+    ):
         assert 1 <= steps <= 15 and 0 < tilt < 3.2
         assert steps == 15 if survived else fall == pytest.approx(steps * 0.02)
         assert (fall is None) == survived
@@ -297,15 +366,32 @@ def test_evaluate_rejects_sit_to_stand_flags_for_g1_stand(trained, tmp_path, cap
         _sweep(trained, tmp_path, "--lanes", "2", "--figures")
     assert e.value.code == 2
     line = capsys.readouterr().err.strip()
-    assert line == ("error: --lanes, --figures do not apply to --task=g1_stand, whose evaluation is the push sweep: "
-                    "they are the sit-to-stand protocol's")
+    assert line == (
+        "error: --lanes, --figures do not apply to --task=g1_stand, whose evaluation is the push sweep: "
+        "they are the sit-to-stand protocol's"
+    )
     assert not tmp_path.joinpath("evaluation_push.json").exists()
 
 
 def test_the_shipped_policy_stands_through_50_newton_pushes(tmp_path):
     """resources/policies/g1_stand (the default checkpoint without --load_run): 3 s, a 50 N push every second."""
-    data = evaluate_main(["--task=g1_stand", "--device", "cpu", "--forces", "50", "--resets", "2", "--seconds", "3",
-                          "--out", str(tmp_path), "--set", "push.interval_s=(1.0, 1.0)"])
+    data = evaluate_main(
+        [
+            "--task=g1_stand",
+            "--device",
+            "cpu",
+            "--forces",
+            "50",
+            "--resets",
+            "2",
+            "--seconds",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "push.interval_s=(1.0, 1.0)",
+        ]
+    )
     assert data["checkpoint"] == "resources/policies/g1_stand/model.pt"  # repo-relative: no home folder recorded
     assert data["checkpoint_sha256"] == file_sha256(Path(STS_GYM_ROOT) / data["checkpoint"])
     assert data["trials"]["pushes"] == [2, 2] and data["trials"]["survived"] == [True, True]

@@ -10,8 +10,9 @@ def test_mujoco_writes_no_log_file_into_the_working_folder(tmp_path, monkeypatch
     import sts_gym.sim  # noqa: F401
 
     monkeypatch.chdir(tmp_path)
-    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody>"
-                                       "</mujoco>")
+    m = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody></mujoco>"
+    )
     d = mujoco.MjData(m)
     d.qpos[0] = float("nan")
     mujoco.mj_step(m, d)

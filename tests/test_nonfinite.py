@@ -78,8 +78,7 @@ def test_a_nan_action_terminates_and_resets_only_that_world(env):
     assert float(extras["log"]["Diagnostics/nonfinite_resets"]) == 0.0 and torch.isfinite(rew).all()
 
 
-@pytest.mark.parametrize("field, value", [("qpos", math.nan), ("qvel", math.inf), ("qvel", -math.inf),
-                                          ("qvel", 1e12)])
+@pytest.mark.parametrize("field, value", [("qpos", math.nan), ("qvel", math.inf), ("qvel", -math.inf), ("qvel", 1e12)])
 def test_a_non_finite_joint_state_terminates_and_resets_only_that_world(env, field, value):
     """A NaN/inf joint state, or speeds that blow the world up (MuJoCo C's auto-reset caught those unseen)."""
     env.reset()
@@ -172,17 +171,47 @@ def blow_up(monkeypatch):
 
 def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        evaluate_main(["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", "20", "--logdir", str(tmp_path),
-                       "--out", str(tmp_path / "eval")])
+        evaluate_main(
+            [
+                "--device",
+                "cpu",
+                "--lanes",
+                "2",
+                "--resets",
+                "1",
+                "--steps",
+                "20",
+                "--logdir",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "eval"),
+            ]
+        )
     assert e.value.code == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(
-        "error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith("error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
+    )
     assert not (tmp_path / "eval").exists()
 
 
 def test_play_stops_naming_the_world_and_step(nan_policy, tmp_path):
-    args = play_script.parse_args(["--task=g1_sts", "--device", "cpu", "--num_envs", "2", "--seconds", "0.2",
-                                   "--no-video", "--out", str(tmp_path)])
+    args = play_script.parse_args(
+        [
+            "--task=g1_sts",
+            "--device",
+            "cpu",
+            "--num_envs",
+            "2",
+            "--seconds",
+            "0.2",
+            "--no-video",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     with pytest.raises(NonFiniteStateError, match=r"^world 1 \(env index\) .* at control step 3 "):
         play_script.play(args)
 
@@ -191,17 +220,51 @@ def test_play_stops_naming_the_world_and_step(nan_policy, tmp_path):
 def test_evaluate_stops_at_a_world_whose_simulation_blew_up(blow_up, backend, tmp_path, capsys):
     """MuJoCo C's auto-reset used to put the world back at its default standing pose: a success at 0.1 s."""
     with pytest.raises(SystemExit) as e:
-        evaluate_main(["--device", "cpu", "--lanes", "2", "--resets", "1", "--steps", "20", "--backend", backend,
-                       "--logdir", str(tmp_path), "--out", str(tmp_path / "eval")])
+        evaluate_main(
+            [
+                "--device",
+                "cpu",
+                "--lanes",
+                "2",
+                "--resets",
+                "1",
+                "--steps",
+                "20",
+                "--backend",
+                backend,
+                "--logdir",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "eval"),
+            ]
+        )
     assert e.value.code == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(
-        "error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith("error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
+    )
     assert not (tmp_path / "eval").exists()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_play_stops_at_a_world_whose_simulation_blew_up(blow_up, backend, tmp_path):
-    args = play_script.parse_args(["--task=g1_sts", "--device", "cpu", "--num_envs", "2", "--seconds", "0.2",
-                                   "--no-video", "--out", str(tmp_path), "--set", f"sim.backend='{backend}'"])
+    args = play_script.parse_args(
+        [
+            "--task=g1_sts",
+            "--device",
+            "cpu",
+            "--num_envs",
+            "2",
+            "--seconds",
+            "0.2",
+            "--no-video",
+            "--out",
+            str(tmp_path),
+            "--set",
+            f"sim.backend='{backend}'",
+        ]
+    )
     with pytest.raises(NonFiniteStateError, match=r"^world 1 \(env index\) .* at control step 3 "):
         play_script.play(args)

@@ -252,8 +252,9 @@ def test_generator_reproduces_the_shipped_library(lib):
     """The first poses of each lane, drawn again with the shipped file's seed and jitter, are its poses bit for bit
     (per-pose RNG streams: a lane's first k poses do not depend on the lane size)."""
     k = 3
-    again = generator.generate(None, poses_per_lane=k, seed=lib.meta["seed"], workers=1, progress=False,
-                               seat_jitter=lib.meta["seat_jitter"])
+    again = generator.generate(
+        None, poses_per_lane=k, seed=lib.meta["seed"], workers=1, progress=False, seat_jitter=lib.meta["seat_jitter"]
+    )
     first = torch.cat([torch.arange(k) + offset for offset in lib.lane_offsets.tolist()])
     for name in ("seated_qpos", "standing_qpos", "seat_height", "head_height_seated", "head_height_standing"):
         assert np.array_equal(getattr(lib, name)[first].numpy(), again[name]), name
@@ -263,9 +264,11 @@ def test_generator_reproduces_the_shipped_library(lib):
 def test_the_sampler_imports_no_generator_code():
     """What the env imports at run time pulls in neither mink nor the generator's modules."""
     root = str(Path(__file__).resolve().parents[1])  # this checkout's sts_gym, not an installed one
-    code = (f"import sys; sys.path.insert(0, {root!r}); import sts_gym.sts.poses.library; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mink', 'qpsolvers', 'daqp') "
-            "or m.startswith('sts_gym.sts.poses.') and m != 'sts_gym.sts.poses.library'))")
+    code = (
+        f"import sys; sys.path.insert(0, {root!r}); import sts_gym.sts.poses.library; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mink', 'qpsolvers', 'daqp') "
+        "or m.startswith('sts_gym.sts.poses.') and m != 'sts_gym.sts.poses.library'))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -360,8 +363,10 @@ def test_make_pose_library_without_out_keeps_the_shipped_library(generator_calls
         main(["--workers", "1"])
     assert e.value.code == 2 and not calls
     err = capsys.readouterr().err.strip()
-    assert err == f"error: {shipped} is the shipped pose library: pass --force to replace it, or --out PATH to write " \
-                  "another file"
+    assert (
+        err == f"error: {shipped} is the shipped pose library: pass --force to replace it, or --out PATH to write "
+        "another file"
+    )
     assert shipped.read_bytes() == b"the released library"
 
 
@@ -379,8 +384,10 @@ def test_make_pose_library_checks_the_output_folder_before_any_work(generator_ca
     with pytest.raises(SystemExit) as e:
         main(["--out", str(not_a_folder / "poses.npz")])
     assert e.value.code == 2 and not calls
-    assert capsys.readouterr().err.strip() == (f"error: cannot write the pose library to {not_a_folder / 'poses.npz'}:"
-                                               f" {not_a_folder} is a file, not a folder; pick another --out")
+    assert capsys.readouterr().err.strip() == (
+        f"error: cannot write the pose library to {not_a_folder / 'poses.npz'}:"
+        f" {not_a_folder} is a file, not a folder; pick another --out"
+    )
     with pytest.raises(SystemExit) as e:
         main(["--out", str(tmp_path)])
     assert e.value.code == 2 and not calls and "is a folder" in capsys.readouterr().err
@@ -417,18 +424,28 @@ def _seat(small: dict, pose: int, value: float) -> np.ndarray:
 @pytest.mark.parametrize(
     "change, fault",
     [
-        (lambda s: {"seat_height": _seat(s, 2, math.nan)},
-         "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)"),
-        (lambda s: {"seat_height": _seat(s, 3, 5.0)},
-         "seat_height 5.000 m of pose 3 (1 poses in all) lies outside the plausible 0.12-0.43 m"),
-        (lambda s: {"head_height_seated": s["head_height_seated"][:7]},
-         "head_height_seated has shape (7,), expected (8,) (one row per pose of seated_qpos)"),
-        (lambda s: {"head_height_standing": np.full(8, 40.0, np.float32)},
-         "head_height_standing 40.000 m of pose 0 (8 poses in all) lies outside the plausible 0.00-2.65 m"),
+        (
+            lambda s: {"seat_height": _seat(s, 2, math.nan)},
+            "seat_height holds NaN/inf in 1 of 8 poses (the first: pose 2)",
+        ),
+        (
+            lambda s: {"seat_height": _seat(s, 3, 5.0)},
+            "seat_height 5.000 m of pose 3 (1 poses in all) lies outside the plausible 0.12-0.43 m",
+        ),
+        (
+            lambda s: {"head_height_seated": s["head_height_seated"][:7]},
+            "head_height_seated has shape (7,), expected (8,) (one row per pose of seated_qpos)",
+        ),
+        (
+            lambda s: {"head_height_standing": np.full(8, 40.0, np.float32)},
+            "head_height_standing 40.000 m of pose 0 (8 poses in all) lies outside the plausible 0.00-2.65 m",
+        ),
         (lambda s: {"seated_qpos": s["seated_qpos"][:, :35]}, "seated_qpos has shape (8, 35), expected (poses, 36)"),
         (lambda s: {"standing_qpos": s["standing_qpos"][:6]}, "standing_qpos has shape (6, 36), expected (8, 36)"),
-        (lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)},
-         "lane ids span 0..5, outside 0..1 (meta lane_heights has 2"),
+        (
+            lambda s: {"lane": np.where(s["lane"] == 1, 5, 0)},
+            "lane ids span 0..5, outside 0..1 (meta lane_heights has 2",
+        ),
         (lambda s: {"lane": np.zeros(8, np.int64)}, "lanes [1] have no poses"),
         (lambda s: {"meta_lane_heights": [0.3053, math.nan]}, "meta lane_heights [0.3053, nan] are not all finite"),
         (lambda s: {"meta_lane_heights": [0.3053, 5.0]}, "meta lane_heights [5.0] lie outside the plausible seat tops"),
@@ -440,5 +457,6 @@ def test_load_names_the_file_what_is_wrong_and_how_to_regenerate(small, mjm, tmp
         library.PoseLibrary.load(path, mjm)
     message = str(e.value)
     assert message.startswith(f"pose library {path} is corrupt: {fault}")
-    assert message.endswith("regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the "
-                            "shipped one)")
+    assert message.endswith(
+        "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
+    )

@@ -67,26 +67,38 @@ def test_evaluate_shows_the_bar_unless_no_progress(terminal, tmp_path, capsys, f
 def _fake_size_run(cmd, **kwargs) -> subprocess.CompletedProcess:
     """benchmark.py's child process for one size, answered at once."""
     n = int(cmd[cmd.index("--num-envs") + 1])
-    row = {"num_envs": n, "bare_steps_per_s": 2.0 * n, "vecenv_steps_per_s": float(n), "vecenv_over_bare": 0.5,
-           "vecenv_eager_steps_per_s": float(n), "train_eager_steps_per_s": 0.5 * n, "captured": False,
-           "bare_ppo_steps_per_s": 1.0 * n, "train_steps_per_s": 0.5 * n, "train_over_bare_ppo": 0.5,
-           "gpu_mem_total_mib": None, "stage_ms": {"sim.step": 1.0}, "vecenv_over_own_physics": 0.75,
-           "torch_ops_per_step": {"total": 3.0, **{stage: 1.0 for stage in benchmark.STAGES}},
-           "capture_failure": "RuntimeError: a launch could not be recorded" if n == 4 else ""}
+    row = {
+        "num_envs": n,
+        "bare_steps_per_s": 2.0 * n,
+        "vecenv_steps_per_s": float(n),
+        "vecenv_over_bare": 0.5,
+        "vecenv_eager_steps_per_s": float(n),
+        "train_eager_steps_per_s": 0.5 * n,
+        "captured": False,
+        "bare_ppo_steps_per_s": 1.0 * n,
+        "train_steps_per_s": 0.5 * n,
+        "train_over_bare_ppo": 0.5,
+        "gpu_mem_total_mib": None,
+        "stage_ms": {"sim.step": 1.0},
+        "vecenv_over_own_physics": 0.75,
+        "torch_ops_per_step": {"total": 3.0, **{stage: 1.0 for stage in benchmark.STAGES}},
+        "capture_failure": "RuntimeError: a launch could not be recorded" if n == 4 else "",
+    }
     return subprocess.CompletedProcess(cmd, 0, stdout=json.dumps(row) + "\n", stderr="")
 
 
 @pytest.mark.parametrize("flag, shown", [([], True), (["--no-progress"], False)])
-def test_benchmark_shows_a_bar_over_the_sizes_unless_no_progress(monkeypatch, terminal, tmp_path, capsys, flag,
-                                                                 shown):
+def test_benchmark_shows_a_bar_over_the_sizes_unless_no_progress(monkeypatch, terminal, tmp_path, capsys, flag, shown):
     monkeypatch.setattr(benchmark.subprocess, "run", _fake_size_run)
     benchmark.main(["--device", "cpu", "--num-envs", "4", "16", "--out", str(tmp_path / "bench.json"), *flag])
     out, err = capsys.readouterr()
     assert ("benchmark" in err and "2/2" in err) == shown
     assert "num_envs=4: 2 env-steps/s training" in out and "num_envs=16: 8 env-steps/s training" in out
     assert "num_envs=16 torch ops per step: 3 in all; pre_physics_step 1" in out
-    assert "num_envs=16 (b) against its own physics (sim.step 1.00 ms under random actions, against (a)'s 500.00 ms " \
-           "held): 0.75" in out
+    assert (
+        "num_envs=16 (b) against its own physics (sim.step 1.00 ms under random actions, against (a)'s 500.00 ms "
+        "held): 0.75" in out
+    )
     assert "num_envs=4 capturing the env step FAILED, every line is eager: RuntimeError: a launch" in out
     assert "num_envs=16 capturing" not in out
     assert json.loads((tmp_path / "bench.json").read_text())["best_num_envs"] == 16

@@ -63,13 +63,16 @@ def test_push_trials_keep_each_trials_own_steps_pushes_tilt_and_fall():
     assert math.isnan(fall[0]) and math.isnan(fall[2]) and fall[1].item() == pytest.approx(0.06)
 
 
-@pytest.mark.parametrize("rates, q90, q50", [
-    ([100.0, 95.0, 80.0, 92.0], 50.0, 150.0),  # a later force above 90% does not count past a gap
-    ([90.0, 90.0, 50.0, 49.9], 50.0, 100.0),  # the threshold itself passes
-    ([85.0, 100.0, 100.0, 100.0], None, 150.0),  # the smallest force already falls short of 90%
-    ([100.0, math.nan, 100.0, 100.0], 0.0, 0.0),  # a force without a rate (no trials) ends the run
-    ([0.0, 0.0, 0.0, 0.0], None, None),
-])
+@pytest.mark.parametrize(
+    "rates, q90, q50",
+    [
+        ([100.0, 95.0, 80.0, 92.0], 50.0, 150.0),  # a later force above 90% does not count past a gap
+        ([90.0, 90.0, 50.0, 49.9], 50.0, 100.0),  # the threshold itself passes
+        ([85.0, 100.0, 100.0, 100.0], None, 150.0),  # the smallest force already falls short of 90%
+        ([100.0, math.nan, 100.0, 100.0], 0.0, 0.0),  # a force without a rate (no trials) ends the run
+        ([0.0, 0.0, 0.0, 0.0], None, None),
+    ],
+)
 def test_max_force_survived_is_the_top_of_the_run_that_meets_the_threshold(rates, q90, q50):
     forces = [0.0, 50.0, 100.0, 150.0]
     assert max_force_survived(forces, rates, 90) == q90
@@ -95,8 +98,12 @@ def test_summarise_groups_trials_by_force():
     assert [r["survived"] for r in rows] == [2, 1, 0] and [r["survival_pct"] for r in rows] == [100.0, 50.0, 0.0]
     assert math.isnan(rows[0]["mean_fall_time_s"]) and rows[1]["mean_fall_time_s"] == 4.0
     assert rows[2]["mean_fall_time_s"] == 2.5 and [r["mean_pushes"] for r in rows] == [0.0, 2.5, 1.5]
-    assert s["overall"] == {"trials": 6, "survival_pct": 50.0, "max_force_survived_90": 0.0,
-                            "max_force_survived_50": 100.0}
+    assert s["overall"] == {
+        "trials": 6,
+        "survival_pct": 50.0,
+        "max_force_survived_90": 0.0,
+        "max_force_survived_50": 100.0,
+    }
     md = PushSweepResult(summary=s, trials={}).markdown().splitlines()
     assert md[0] == "| Force (N) | Trials | Survived (%) | Mean fall time (s) |"
     assert md[2:5] == ["| 0 | 2 | 100.0 | no falls |", "| 100 | 2 | 50.0 | 4.00 |", "| 200 | 2 | 0.0 | 2.50 |"]
@@ -125,20 +132,28 @@ def test_the_request_checks_forces_and_seconds(tmp_path):
     assert check_forces((0, 1.5)) == [0.0, 1.5]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--task=g1_stand", "--forces", "0", "-50"],
-     "error: push forces (--forces) must be finite and >= 0 N, got [-50.0]"),
-    (["--task=g1_stand", "--forces", "100", "50"], "error: push forces (--forces) must be strictly increasing"),
-    (["--task=g1_stand", "--forces"], "error: the push sweep needs at least one force"),
-    (["--task=g1_stand", "--seconds", "-1"], "error: seconds (--seconds) must be a finite duration > 0"),
-    (["--task=g1_stand", "--steps", "100"], "error: --steps does not apply to --task=g1_stand"),
-    (["--task=g1_stand", "--seat-heights", "0.4"], "error: --seat-heights does not apply to --task=g1_stand"),
-    (["--task=g1_stand", "--name", "x", "--no-video"], "error: --no-video, --name do not apply to --task=g1_stand"),
-    (["--task=g1_stand", "--beta-max", "0.7"], "error: --beta-max does not apply to --task=g1_stand"),
-    (["--task=g1_sts", "--forces", "0", "50"], "error: --forces does not apply to --task=g1_sts, whose evaluation is "
-                                               "the sit-to-stand protocol: it is the push sweep's"),
-    (["--task=g1_sts", "--seconds", "5"], "error: --seconds does not apply to --task=g1_sts"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (
+            ["--task=g1_stand", "--forces", "0", "-50"],
+            "error: push forces (--forces) must be finite and >= 0 N, got [-50.0]",
+        ),
+        (["--task=g1_stand", "--forces", "100", "50"], "error: push forces (--forces) must be strictly increasing"),
+        (["--task=g1_stand", "--forces"], "error: the push sweep needs at least one force"),
+        (["--task=g1_stand", "--seconds", "-1"], "error: seconds (--seconds) must be a finite duration > 0"),
+        (["--task=g1_stand", "--steps", "100"], "error: --steps does not apply to --task=g1_stand"),
+        (["--task=g1_stand", "--seat-heights", "0.4"], "error: --seat-heights does not apply to --task=g1_stand"),
+        (["--task=g1_stand", "--name", "x", "--no-video"], "error: --no-video, --name do not apply to --task=g1_stand"),
+        (["--task=g1_stand", "--beta-max", "0.7"], "error: --beta-max does not apply to --task=g1_stand"),
+        (
+            ["--task=g1_sts", "--forces", "0", "50"],
+            "error: --forces does not apply to --task=g1_sts, whose evaluation is "
+            "the sit-to-stand protocol: it is the push sweep's",
+        ),
+        (["--task=g1_sts", "--seconds", "5"], "error: --seconds does not apply to --task=g1_sts"),
+    ],
+)
 def test_evaluate_names_a_bad_flag_in_one_line_before_loading_anything(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:
         evaluate_main([*argv, "--device", "cpu", "--logdir", str(tmp_path), "--load_run", "-1"])
@@ -162,9 +177,11 @@ def test_evaluate_rejects_a_task_with_neither_chairs_nor_pushes(tmp_path, capsys
             table.pop("plain_test_task")
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert err == ("error: evaluate.py has no protocol for task 'plain_test_task' (_Plain): it runs the sit-to-stand "
-                   "protocol (chair lanes) or the push sweep (fixed-force pushes); roll it out with play.py "
-                   "--task=plain_test_task instead")
+    assert err == (
+        "error: evaluate.py has no protocol for task 'plain_test_task' (_Plain): it runs the sit-to-stand "
+        "protocol (chair lanes) or the push sweep (fixed-force pushes); roll it out with play.py "
+        "--task=plain_test_task instead"
+    )
 
 
 def test_the_push_sweep_api_rejects_a_task_without_pushes(tmp_path):

@@ -31,8 +31,14 @@ ctypes.CDLL.__init__ = _load_without_gl
 
 def _python(code: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR}
-    return subprocess.run([sys.executable, "-c", HIDE_GL_LIBRARIES + code], capture_output=True, text=True, env=env,
-                          cwd=STS_GYM_ROOT_DIR, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-c", HIDE_GL_LIBRARIES + code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=STS_GYM_ROOT_DIR,
+        timeout=900,
+    )
 
 
 def test_without_gl_libraries_no_backend_is_chosen_and_mujoco_imports():
@@ -105,11 +111,14 @@ def test_the_users_mujoco_gl_wins(loadable, monkeypatch):
     assert render.require_offscreen_gl(instead="pass --no-video") == "egl"
 
 
-@pytest.mark.parametrize("backend, fault", [
-    ("osmesa", "MUJOCO_GL=osmesa cannot render here: libOSMesa not found; install OSMesa"),
-    ("egl", "MUJOCO_GL=egl cannot render here: libEGL and libOpenGL or libGL not found; install OSMesa"),
-    ("glfw", "MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset)"),
-])
+@pytest.mark.parametrize(
+    "backend, fault",
+    [
+        ("osmesa", "MUJOCO_GL=osmesa cannot render here: libOSMesa not found; install OSMesa"),
+        ("egl", "MUJOCO_GL=egl cannot render here: libEGL and libOpenGL or libGL not found; install OSMesa"),
+        ("glfw", "MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset)"),
+    ],
+)
 def test_a_users_mujoco_gl_that_cannot_render_here_is_one_line(loadable, monkeypatch, backend, fault):
     loadable()
     monkeypatch.setenv("MUJOCO_GL", backend)
@@ -120,8 +129,7 @@ def test_a_users_mujoco_gl_that_cannot_render_here_is_one_line(loadable, monkeyp
         render.require_offscreen_gl(instead="pass --no-video")
 
 
-def test_play_checks_the_users_mujoco_gl_before_the_rollout_and_the_exports(loadable, monkeypatch, tmp_path,
-                                                                            capsys):
+def test_play_checks_the_users_mujoco_gl_before_the_rollout_and_the_exports(loadable, monkeypatch, tmp_path, capsys):
     """It used to fail only when the video was rendered, after the rollout, the exports written."""
     from sts_gym.scripts import play as play_script
     from sts_gym.utils.task_registry import task_registry
@@ -135,7 +143,8 @@ def test_play_checks_the_users_mujoco_gl_before_the_rollout_and_the_exports(load
     assert e.value.code == 2 and not list(tmp_path.iterdir())
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith("error: MUJOCO_GL=osmesa cannot render here: libOSMesa not found") and line.endswith(
-        "or pass --no-video")
+        "or pass --no-video"
+    )
 
 
 def test_library_loads_tells_a_present_library_from_a_missing_one():

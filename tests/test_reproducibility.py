@@ -13,10 +13,21 @@ from sts_gym.scripts import record_run
 
 def _evaluation(seed, success, terminated, t_stand, sha="abc", iteration=499, lanes=(0, 0, 1, 1)):
     n = len(lanes)
-    return {"checkpoint_sha256": sha, "checkpoint_iteration": iteration, "seed": seed, "lane_heights": [0.3, 0.4],
-            "trials": {"lane": list(lanes), "terminated": terminated, "success": success, "t_stand_s": t_stand,
-                       "energy_J": [100.0] * n, "S_q": [1.0] * n},
-            "summary": {"overall": {"success_pct": 100.0 * sum(success) / n}}}
+    return {
+        "checkpoint_sha256": sha,
+        "checkpoint_iteration": iteration,
+        "seed": seed,
+        "lane_heights": [0.3, 0.4],
+        "trials": {
+            "lane": list(lanes),
+            "terminated": terminated,
+            "success": success,
+            "t_stand_s": t_stand,
+            "energy_J": [100.0] * n,
+            "S_q": [1.0] * n,
+        },
+        "summary": {"overall": {"success_pct": 100.0 * sum(success) / n}},
+    }
 
 
 def _run(tmp_path, iteration=499):

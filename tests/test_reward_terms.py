@@ -43,28 +43,46 @@ def rewards(**terms) -> SimpleNamespace:
 
 
 def test_terms_bind_to_their_functions_with_their_params():
-    bound = bind_reward_terms(FakeEnv(), rewards(upright=RewardTerm(2.0, stage="standing", params={"k": 3.0}),
-                                                 alive=RewardTerm(0.0), loose=RewardTerm(1.0, params={"a": 1})),
-                              STAGES)
+    bound = bind_reward_terms(
+        FakeEnv(),
+        rewards(
+            upright=RewardTerm(2.0, stage="standing", params={"k": 3.0}),
+            alive=RewardTerm(0.0),
+            loose=RewardTerm(1.0, params={"a": 1}),
+        ),
+        STAGES,
+    )
     assert list(bound) == ["alive", "loose", "upright"]  # name order, zero weights included (checked too)
     assert float(bound["upright"].function()) == 3.0 and bound["upright"].spec.stage == "standing"
     assert float(bound["loose"].function()) == 1.0  # **kwargs takes any parameter
 
 
-@pytest.mark.parametrize("terms, message", [
-    ({"uprite": RewardTerm(1.0)}, r"cfg\.rewards\.terms\.uprite: FakeEnv has no method _reward_uprite; its reward "
-                                  r"terms: alive, loose, upright"),
-    ({"alive": RewardTerm(0.0, stage="standng")}, r"cfg\.rewards\.terms\.alive\.stage 'standng' is not a stage of "
-                                                  r"FakeEnv; its stages: common, standing"),
-    ({"upright": RewardTerm(1.0, params={"kk": 1.0})}, r"terms\.upright\.params: unknown 'kk' and missing 'k' for "
-                                                       r"FakeEnv\._reward_upright\(k\)"),
-    ({"upright": RewardTerm(1.0)}, r"missing 'k'"),
-    ({"alive": RewardTerm(1.0, params={"k": 1.0})}, r"unknown 'k' for FakeEnv\._reward_alive\(\)"),
-    ({"alive": 1.0}, r"cfg\.rewards\.terms\.alive must be a RewardTerm"),
-    ({"alive": RewardTerm("abc")}, r"alive\.weight must be a finite number, got 'abc'"),
-    ({"alive": RewardTerm(float("nan"))}, r"alive\.weight must be a finite number"),
-    ({"upright": RewardTerm(1.0, params=3)}, r"upright\.params must be a dict"),
-])
+@pytest.mark.parametrize(
+    "terms, message",
+    [
+        (
+            {"uprite": RewardTerm(1.0)},
+            r"cfg\.rewards\.terms\.uprite: FakeEnv has no method _reward_uprite; its reward "
+            r"terms: alive, loose, upright",
+        ),
+        (
+            {"alive": RewardTerm(0.0, stage="standng")},
+            r"cfg\.rewards\.terms\.alive\.stage 'standng' is not a stage of "
+            r"FakeEnv; its stages: common, standing",
+        ),
+        (
+            {"upright": RewardTerm(1.0, params={"kk": 1.0})},
+            r"terms\.upright\.params: unknown 'kk' and missing 'k' for "
+            r"FakeEnv\._reward_upright\(k\)",
+        ),
+        ({"upright": RewardTerm(1.0)}, r"missing 'k'"),
+        ({"alive": RewardTerm(1.0, params={"k": 1.0})}, r"unknown 'k' for FakeEnv\._reward_alive\(\)"),
+        ({"alive": 1.0}, r"cfg\.rewards\.terms\.alive must be a RewardTerm"),
+        ({"alive": RewardTerm("abc")}, r"alive\.weight must be a finite number, got 'abc'"),
+        ({"alive": RewardTerm(float("nan"))}, r"alive\.weight must be a finite number"),
+        ({"upright": RewardTerm(1.0, params=3)}, r"upright\.params must be a dict"),
+    ],
+)
 def test_a_bad_term_is_an_error_that_names_it_and_what_is_known(terms, message):
     with pytest.raises(RewardTermError, match=message):
         bind_reward_terms(FakeEnv(), rewards(**terms), STAGES)
@@ -80,20 +98,25 @@ def test_the_old_reward_sections_are_an_error_not_ignored(section):
 
 def test_a_stage_typo_fails_before_the_model_is_compiled(monkeypatch):
     assert issubclass(RewardTermError, UserError)  # the scripts print it as one line "error: ..." (exit code 2)
+
     def no_model(self):
         raise AssertionError("the model was loaded before the reward terms were checked")
 
     monkeypatch.setattr(G1Sts, "load_model", no_model)
     cfg, _ = task_registry.get_cfgs("g1_sts")
     cfg.rewards.terms.pose.stage = "stnading"
-    with pytest.raises(RewardTermError, match=r"terms\.pose\.stage 'stnading' is not a stage of G1Sts; its stages: "
-                                              r"common, rising, rise_low, standing, risen"):
+    with pytest.raises(
+        RewardTermError,
+        match=r"terms\.pose\.stage 'stnading' is not a stage of G1Sts; its stages: "
+        r"common, rising, rise_low, standing, risen",
+    ):
         task_registry.make_env("g1_sts", args=get_args(["--num_envs", "2", "--device", "cpu"]), env_cfg=cfg)
 
 
 def test_reward_gates_check_the_tasks_stage_columns():
-    env = SimpleNamespace(reward_stages=("common", "up"), num_envs=2, stage_gates=torch.ones(2, 3),
-                          _stage_idx=torch.tensor([0, 1]))
+    env = SimpleNamespace(
+        reward_stages=("common", "up"), num_envs=2, stage_gates=torch.ones(2, 3), _stage_idx=torch.tensor([0, 1])
+    )
     with pytest.raises(RuntimeError, match=r"stage_gates is \(2, 3\); it must be \(num_envs, 2\)"):
         Humanoid.reward_gates(env)
     env.stage_gates = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
@@ -112,20 +135,34 @@ def test_config_instances_own_their_terms():
 
 def test_set_reaches_a_terms_weight_stage_and_params():
     cfg, _ = task_registry.get_cfgs("g1_sts")
-    update_cfg_from_args(cfg, None, get_args(["--set", "rewards.terms.pose.weight=0", "--set",
-                                              "rewards.terms.zmp.params.k=7.5", "--set",
-                                              "rewards.terms.survival.stage=common"]))
+    update_cfg_from_args(
+        cfg,
+        None,
+        get_args(
+            [
+                "--set",
+                "rewards.terms.pose.weight=0",
+                "--set",
+                "rewards.terms.zmp.params.k=7.5",
+                "--set",
+                "rewards.terms.survival.stage=common",
+            ]
+        ),
+    )
     t = cfg.rewards.terms
     assert t.pose.weight == 0 and t.zmp.params == {"k": 7.5} and t.survival.stage == "common"
     assert cfg.to_dict()["rewards"]["terms"]["zmp"] == {"weight": 4.0, "stage": "standing", "params": {"k": 7.5}}
 
 
-@pytest.mark.parametrize("text, message", [
-    ("rewards.terms.zmp.params.kk=1", r"rewards\.terms\.zmp\.params has no field 'kk'; known fields: k$"),
-    ("rewards.terms.zpm.weight=0", r"rewards\.terms has no field 'zpm'; known fields: .*zmp"),
-    ("rewards.scales.zmp=0", r"rewards has no field 'scales'; known fields: .*terms"),
-    ("rewards.terms.zmp=0", r"rewards\.terms\.zmp is a config section"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("rewards.terms.zmp.params.kk=1", r"rewards\.terms\.zmp\.params has no field 'kk'; known fields: k$"),
+        ("rewards.terms.zpm.weight=0", r"rewards\.terms has no field 'zpm'; known fields: .*zmp"),
+        ("rewards.scales.zmp=0", r"rewards has no field 'scales'; known fields: .*terms"),
+        ("rewards.terms.zmp=0", r"rewards\.terms\.zmp is a config section"),
+    ],
+)
 def test_set_with_a_bad_term_key_lists_the_known_ones(text, message):
     cfg, _ = task_registry.get_cfgs("g1_sts")
     with pytest.raises(ConfigOverrideError, match=message):
@@ -176,10 +213,30 @@ def test_joint_limits_is_how_far_each_joint_is_past_its_range_shrunk_by_the_marg
 
 def test_joint_limits_counts_only_the_joints_its_patterns_name():
     arms = ".*_(shoulder|elbow|wrist)_.*"
-    one = get_args(["--num_envs", "1", "--device", "cpu", "--set", "rewards.terms.joint_limits.weight=-1.0",
-                    "--set", f"rewards.terms.joint_limits.params.joints={arms}"])  # not a literal: taken as a string
-    both = get_args(["--num_envs", "1", "--device", "cpu", "--set", "rewards.terms.joint_limits.weight=-1.0",
-                     "--set", f"rewards.terms.joint_limits.params.joints=['{arms}', 'waist_pitch_joint']"])
+    one = get_args(
+        [
+            "--num_envs",
+            "1",
+            "--device",
+            "cpu",
+            "--set",
+            "rewards.terms.joint_limits.weight=-1.0",
+            "--set",
+            f"rewards.terms.joint_limits.params.joints={arms}",
+        ]
+    )  # not a literal: taken as a string
+    both = get_args(
+        [
+            "--num_envs",
+            "1",
+            "--device",
+            "cpu",
+            "--set",
+            "rewards.terms.joint_limits.weight=-1.0",
+            "--set",
+            f"rewards.terms.joint_limits.params.joints=['{arms}', 'waist_pitch_joint']",
+        ]
+    )
     for args, extra in ((one, []), (both, ["waist_pitch_joint"])):
         env, _ = task_registry.make_env("g1_sts", args=args)
         env.sim.qpos[:, env.qpos_idx] = (env.q_high + 0.01).unsqueeze(0)  # all past the range by 0.01 + margin
@@ -189,8 +246,18 @@ def test_joint_limits_counts_only_the_joints_its_patterns_name():
 
 
 def test_action_excess_is_the_squared_raw_action_past_the_clip_on_its_joints():
-    args = get_args(["--num_envs", "2", "--device", "cpu", "--set", "rewards.terms.action_excess.weight=-0.1",
-                     "--set", "rewards.terms.action_excess.params.joints=.*_elbow_joint"])
+    args = get_args(
+        [
+            "--num_envs",
+            "2",
+            "--device",
+            "cpu",
+            "--set",
+            "rewards.terms.action_excess.weight=-0.1",
+            "--set",
+            "rewards.terms.action_excess.params.joints=.*_elbow_joint",
+        ]
+    )
     env, _ = task_registry.make_env("g1_sts", args=args)
     left, right = (env.joint_names.index(f"{side}_elbow_joint") for side in ("left", "right"))
     raw = torch.zeros(2, env.num_actions)
@@ -218,16 +285,23 @@ def test_joint_pose_is_pose_over_its_joints_alone():
     assert int(arms.sum()) == 14 and env.reward_stage["joint_pose"] == "standing"
 
 
-@pytest.mark.parametrize("joints, message", [
-    ("['.*_sholder_.*']", r"joint_limits\.params\.joints: \['\.\*_sholder_\.\*'\] match none of the actuated "
-                          r"joints: left_hip_pitch_joint, "),
-    ("['(']", r"joint_limits\.params\.joints: \['\('\] must be regular expressions over joint names"),
-    ("[]", r"joint_limits\.params\.joints: \[\] match none"),
-])
+@pytest.mark.parametrize(
+    "joints, message",
+    [
+        (
+            "['.*_sholder_.*']",
+            r"joint_limits\.params\.joints: \['\.\*_sholder_\.\*'\] match none of the actuated "
+            r"joints: left_hip_pitch_joint, ",
+        ),
+        ("['(']", r"joint_limits\.params\.joints: \['\('\] must be regular expressions over joint names"),
+        ("[]", r"joint_limits\.params\.joints: \[\] match none"),
+    ],
+)
 def test_joint_patterns_that_name_no_joint_fail_before_the_model_is_compiled(joints, message, monkeypatch):
     monkeypatch.setattr(G1Sts, "load_model", lambda self: pytest.fail("the model was loaded before the check"))
-    args = get_args(["--num_envs", "1", "--device", "cpu",
-                     "--set", f"rewards.terms.joint_limits.params.joints={joints}"])
+    args = get_args(
+        ["--num_envs", "1", "--device", "cpu", "--set", f"rewards.terms.joint_limits.params.joints={joints}"]
+    )
     with pytest.raises(UserError, match=message):
         task_registry.make_env("g1_sts", args=args)
 

@@ -27,8 +27,21 @@ pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
 def _train(logdir: Path, *extra: str) -> Path:
-    args = get_args(["--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--max_iterations", "1",
-                     "--headless", "--logdir", str(logdir), *extra])
+    args = get_args(
+        [
+            "--task=g1_sts",
+            "--num_envs",
+            "2",
+            "--device",
+            "cpu",
+            "--max_iterations",
+            "1",
+            "--headless",
+            "--logdir",
+            str(logdir),
+            *extra,
+        ]
+    )
     train_script.train(args)
     return Path(get_load_path(str(logdir / "g1_sts")))
 
@@ -77,8 +90,20 @@ def test_resume_continues_the_curriculum(trained, tmp_path):
     resumed_run = logdir / "g1_sts" / "2000-01-01_00-00-00_progress"
     resumed_run.mkdir(parents=True)
     torch.save(state, resumed_run / "model_7.pt")
-    args = get_args(["--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--resume", "--logdir", str(logdir),
-                     "--load_run", resumed_run.name])
+    args = get_args(
+        [
+            "--task=g1_sts",
+            "--num_envs",
+            "2",
+            "--device",
+            "cpu",
+            "--resume",
+            "--logdir",
+            str(logdir),
+            "--load_run",
+            resumed_run.name,
+        ]
+    )
     env, _ = task_registry.make_env("g1_sts", args=args)
     runner, _ = task_registry.make_alg_runner(env, name="g1_sts", args=args)
     # Both envs at level 7: F = 200 - 7 * 20 = 60 N, beta = 1 - 7 * 0.04 = 0.72, Table 1's lanes for 40 < F <= 60.
@@ -90,8 +115,24 @@ def test_resume_continues_the_curriculum(trained, tmp_path):
 
 
 def _play(trained: Path, out: Path, *extra: str) -> dict:
-    return play_script.play(play_script.parse_args(["--task=g1_sts", "--load_run", "-1", "--logdir", str(trained),
-                                                    "--device", "cpu", "--seconds", "0.1", "--out", str(out), *extra]))
+    return play_script.play(
+        play_script.parse_args(
+            [
+                "--task=g1_sts",
+                "--load_run",
+                "-1",
+                "--logdir",
+                str(trained),
+                "--device",
+                "cpu",
+                "--seconds",
+                "0.1",
+                "--out",
+                str(out),
+                *extra,
+            ]
+        )
+    )
 
 
 def test_play_exports_the_policy(trained, tmp_path):
@@ -108,11 +149,27 @@ def test_play_exports_each_checkpoint_of_a_run_into_its_own_folder(trained, tmp_
     shutil.copytree(Path(get_load_path(str(trained / "g1_sts"))).parent, run)
     shutil.copy(run / "model_0.pt", run / "model_7.pt")
     for it in (0, 7):
-        result = play_script.play(play_script.parse_args(
-            ["--task=g1_sts", "--load_run", "run", "--checkpoint", str(it), "--logdir", str(tmp_path / "logs"),
-             "--device", "cpu", "--seconds", "0.04", "--no-video"]))
-        assert result["exported"] == [str(run / "exported" / f"model_{it}" / name) for name in ("policy.pt",
-                                                                                                "policy.onnx")]
+        result = play_script.play(
+            play_script.parse_args(
+                [
+                    "--task=g1_sts",
+                    "--load_run",
+                    "run",
+                    "--checkpoint",
+                    str(it),
+                    "--logdir",
+                    str(tmp_path / "logs"),
+                    "--device",
+                    "cpu",
+                    "--seconds",
+                    "0.04",
+                    "--no-video",
+                ]
+            )
+        )
+        assert result["exported"] == [
+            str(run / "exported" / f"model_{it}" / name) for name in ("policy.pt", "policy.onnx")
+        ]
     assert all((run / "exported" / f"model_{it}" / "policy.pt").is_file() for it in (0, 7))
     args = play_script.parse_args(["--lane", "7", "--seed", "3"])
     assert play_script.video_name(args) == "rollout_lane7_seed3.mp4"
@@ -172,8 +229,20 @@ def test_the_shipped_chunk_resumes_with_its_curriculum(tmp_path):
     run = tmp_path / "logs" / "g1_sts" / "chunk1"
     run.mkdir(parents=True)
     (run / f"model_{state['iter']}.pt").write_bytes(shipped.read_bytes())
-    args = get_args(["--task=g1_sts", "--num_envs", "64", "--device", "cpu", "--resume", "--logdir",
-                     str(tmp_path / "logs"), "--load_run", "chunk1"])
+    args = get_args(
+        [
+            "--task=g1_sts",
+            "--num_envs",
+            "64",
+            "--device",
+            "cpu",
+            "--resume",
+            "--logdir",
+            str(tmp_path / "logs"),
+            "--load_run",
+            "chunk1",
+        ]
+    )
     env, _ = task_registry.make_env("g1_sts", args=args)
     runner, _ = task_registry.make_alg_runner(env, name="g1_sts", args=args)
     assert runner.current_learning_iteration == state["iter"]  # learn() goes on from the next one
@@ -206,8 +275,19 @@ def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(t
             return torch.exp(-k * self.trunk_tilt**2)
 
     task_registry.register("upright_test", Upright, UprightCfg(), UprightPPO(), overwrite=True)
-    args = get_args(["--task=upright_test", "--num_envs", "2", "--device", "cpu", "--max_iterations", "1",
-                     "--logdir", str(tmp_path)])
+    args = get_args(
+        [
+            "--task=upright_test",
+            "--num_envs",
+            "2",
+            "--device",
+            "cpu",
+            "--max_iterations",
+            "1",
+            "--logdir",
+            str(tmp_path),
+        ]
+    )
     train_script.train(args)
     ckpt = Path(get_load_path(str(tmp_path / "upright")))
     assert ckpt.is_file()
@@ -244,9 +324,18 @@ def test_benchmark_counts_the_torch_ops_of_every_stage_and_restores_the_env():
 def test_benchmark_table_marks_each_line_by_what_it_timed():
     from sts_gym.scripts.benchmark import _table
 
-    row = dict(num_envs=8, bare_steps_per_s=100.0, vecenv_steps_per_s=90.0, vecenv_eager_steps_per_s=60.0,
-               vecenv_over_bare=0.9, bare_ppo_steps_per_s=80.0, train_steps_per_s=70.0, train_eager_steps_per_s=50.0,
-               train_over_bare_ppo=0.875, gpu_mem_total_mib=None)
+    row = dict(
+        num_envs=8,
+        bare_steps_per_s=100.0,
+        vecenv_steps_per_s=90.0,
+        vecenv_eager_steps_per_s=60.0,
+        vecenv_over_bare=0.9,
+        bare_ppo_steps_per_s=80.0,
+        train_steps_per_s=70.0,
+        train_eager_steps_per_s=50.0,
+        train_over_bare_ppo=0.875,
+        gpu_mem_total_mib=None,
+    )
     cells = lambda r: _table([r]).splitlines()[-1].split("|")  # noqa: E731
     assert "(eager)" not in "".join(cells({**row, "captured": True, "train_captured": True}))
     partly = cells({**row, "captured": True, "train_captured": False})  # capture failed only during training
@@ -292,8 +381,21 @@ def test_train_rejects_impossible_limits(flag, capsys):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_during_training_saves_a_checkpoint_and_exits_cleanly(tmp_path, sig):
     out, err = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
-    cmd = _script("train", "--task=g1_sts", "--num_envs", "2", "--device", "cpu", "--headless", "--max_iterations",
-                  "100000", "--save_interval", "1", "--logdir", str(tmp_path / "logs"))
+    cmd = _script(
+        "train",
+        "--task=g1_sts",
+        "--num_envs",
+        "2",
+        "--device",
+        "cpu",
+        "--headless",
+        "--max_iterations",
+        "100000",
+        "--save_interval",
+        "1",
+        "--logdir",
+        str(tmp_path / "logs"),
+    )
     with open(out, "w") as stdout, open(err, "w") as stderr:
         proc = subprocess.Popen(cmd, stdout=stdout, stderr=stderr, env=SCRIPT_ENV, cwd=STS_GYM_ROOT_DIR)
         try:
@@ -348,21 +450,54 @@ def _damaged_copy(trained: Path, logdir: Path, damage: str) -> Path:
 def test_play_names_a_damaged_checkpoint_in_one_line(trained, tmp_path, damage, fault):
     path = _damaged_copy(trained, tmp_path, damage)
     proc = subprocess.run(
-        _script("play", "--task=g1_sts", "--device", "cpu", "--no-video", "--logdir", str(tmp_path), "--load_run",
-                path.parent.name, "--checkpoint", "5"),
-        capture_output=True, text=True, env=SCRIPT_ENV, cwd=STS_GYM_ROOT_DIR, timeout=900,
+        _script(
+            "play",
+            "--task=g1_sts",
+            "--device",
+            "cpu",
+            "--no-video",
+            "--logdir",
+            str(tmp_path),
+            "--load_run",
+            path.parent.name,
+            "--checkpoint",
+            "5",
+        ),
+        capture_output=True,
+        text=True,
+        env=SCRIPT_ENV,
+        cwd=STS_GYM_ROOT_DIR,
+        timeout=900,
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith(f"error: checkpoint {path} {fault}")
 
 
-@pytest.mark.parametrize("damage, fault", [("nan", "has NaN/inf weights (actor mlp.0.weight)"),
-                                           ("other_task", "does not fit the task: actor observation size 50 "
-                                                          "vs the task's 97")])
+@pytest.mark.parametrize(
+    "damage, fault",
+    [
+        ("nan", "has NaN/inf weights (actor mlp.0.weight)"),
+        ("other_task", "does not fit the task: actor observation size 50 vs the task's 97"),
+    ],
+)
 def test_evaluate_names_a_checkpoint_it_cannot_use_in_one_line(trained, tmp_path, capsys, damage, fault):
     path = _damaged_copy(trained, tmp_path, damage)
     with pytest.raises(SystemExit) as e:
-        evaluate_main(["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "2", "--logdir", str(tmp_path),
-                       "--load_run", "-1"])
+        evaluate_main(
+            [
+                "--device",
+                "cpu",
+                "--lanes",
+                "1",
+                "--resets",
+                "1",
+                "--steps",
+                "2",
+                "--logdir",
+                str(tmp_path),
+                "--load_run",
+                "-1",
+            ]
+        )
     assert e.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith(f"error: checkpoint {path} {fault}")

@@ -41,10 +41,12 @@ def test_robot_collides_with_itself_the_floor_and_the_seat(mjm):
     for world in (mjm.geom("floor").id, mjm.geom("seat").id):
         for g in robot:
             assert (mjm.geom_contype[g] & mjm.geom_conaffinity[world]) or (
-                mjm.geom_contype[world] & mjm.geom_conaffinity[g]), mjm.geom(g).name
+                mjm.geom_contype[world] & mjm.geom_conaffinity[g]
+            ), mjm.geom(g).name
     floor, seat = mjm.geom("floor").id, mjm.geom("seat").id
-    assert not (mjm.geom_contype[floor] & mjm.geom_conaffinity[seat]
-                or mjm.geom_contype[seat] & mjm.geom_conaffinity[floor])
+    assert not (
+        mjm.geom_contype[floor] & mjm.geom_conaffinity[seat] or mjm.geom_contype[seat] & mjm.geom_conaffinity[floor]
+    )
 
 
 def test_each_exclude_is_a_pair_that_overlaps_in_every_configuration(mjm):

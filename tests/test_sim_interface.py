@@ -51,8 +51,12 @@ def test_the_protocol_declares_everything_the_package_and_the_tests_use_of_a_sim
     leans on one backend."""
     members = protocol_members(Simulator)
     pattern = re.compile(r"(?<![\w.])(?:self|env|envs\[\d\])\.sim\.([A-Za-z_]\w*)")
-    used = {m for folder in ("sts_gym", "tests") for path in (ROOT / folder).rglob("*.py")
-            for m in pattern.findall(path.read_text())}
+    used = {
+        m
+        for folder in ("sts_gym", "tests")
+        for path in (ROOT / folder).rglob("*.py")
+        for m in pattern.findall(path.read_text())
+    }
     assert {"qpos", "sensordata", "step", "check_overflow", "buffer_usage", "close"} <= used
     assert used <= members, sorted(used - members)
     assert protocol_members(SimState) < members
@@ -135,7 +139,10 @@ def test_neither_the_env_layer_nor_the_sim_room_imports_the_evaluation_layer():
     for folder in ("envs", "sim"):
         for path in sorted((ROOT / "sts_gym" / folder).rglob("*.py")):
             for node in ast.walk(ast.parse(path.read_text())):
-                names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
-                    [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                names = (
+                    [a.name for a in node.names]
+                    if isinstance(node, ast.Import)
+                    else ([node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                )
                 offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.startswith("sts_gym.eval")]
     assert not offenders, offenders

@@ -187,8 +187,7 @@ class HostDataWatch:
     bool/int/float of a tensor, cpu, numpy, nonzero, masked_select, unique)."""
 
     FACTORIES = ("zeros", "ones", "empty", "full", "arange", "linspace", "eye", "rand", "randn", "randint")
-    READS = ("item", "tolist", "__bool__", "__float__", "__int__", "cpu", "numpy", "nonzero", "masked_select",
-             "unique")
+    READS = ("item", "tolist", "__bool__", "__float__", "__int__", "cpu", "numpy", "nonzero", "masked_select", "unique")
 
     def __init__(self):
         self.sites: dict[str, str] = {}
@@ -212,8 +211,10 @@ class HostDataWatch:
         import numpy as np
 
         items = index if isinstance(index, tuple) else (index,)
-        return any(isinstance(i, (list, tuple, np.ndarray)) or (isinstance(i, torch.Tensor) and i.dtype == torch.bool)
-                   for i in items)
+        return any(
+            isinstance(i, (list, tuple, np.ndarray)) or (isinstance(i, torch.Tensor) and i.dtype == torch.bool)
+            for i in items
+        )
 
     def __enter__(self):
         watch = self
@@ -223,6 +224,7 @@ class HostDataWatch:
                 if watch._host_index(index):
                     watch._note(what)
                 return original(t, index, *rest)
+
             return wrapped
 
         def call(what, check=lambda args, kwargs: True):
@@ -231,7 +233,9 @@ class HostDataWatch:
                     if check(args, kwargs):
                         watch._note(what)
                     return original(*args, **kwargs)
+
                 return wrapped
+
             return make
 
         self._patch(torch.Tensor, "__getitem__", lambda o: indexing(o, "index from the host"))
@@ -388,8 +392,10 @@ def test_a_failed_capture_of_a_real_env_falls_back_to_the_eager_step(fake_cuda_c
     """The env's owners include frozen dataclasses (the robot's mirror pairs): binding the state again after a
     failed capture must set only what the step rebound (the first GPU run died on `MirrorPair.left`)."""
     env = make_env("g1_sts", capture=False)
-    assert any(getattr(type(o), "__dataclass_params__", None) and type(o).__dataclass_params__.frozen
-               for o in state_owners(env)), "no frozen dataclass among the owners: the test checks nothing"
+    assert any(
+        getattr(type(o), "__dataclass_params__", None) and type(o).__dataclass_params__.frozen
+        for o in state_owners(env)
+    ), "no frozen dataclass among the owners: the test checks nothing"
     graph = StepGraph(env.step_body, lambda: state_owners(env), _failing_join(), warmup=1)
     steps = actions(3)
     graph(steps[0])
@@ -441,8 +447,9 @@ class _ReplayInPlace(StepGraph):
     way a CUDA graph overwrites its outputs. Python still runs each step, so only aliasing is emulated."""
 
     def __init__(self, env):
-        super().__init__(env.step_body, lambda: state_owners(env), None, warmup=2,
-                         host_attributes=(*env.host_step_attributes, "obs"))
+        super().__init__(
+            env.step_body, lambda: state_owners(env), None, warmup=2, host_attributes=(*env.host_step_attributes, "obs")
+        )
         self.env, self.obs = env, None
 
     def _capture(self, actions):
@@ -477,8 +484,9 @@ def test_training_on_graph_outputs_overwritten_in_place_learns_the_same_policy()
         _, train_cfg = registry.get_cfgs("g1_sts")
         train_cfg.runner.num_steps_per_env = 6
         torch.manual_seed(11)
-        runner, _ = registry.make_alg_runner(env, args=get_args(["--device", "cpu", "--seed", "11"]),
-                                             train_cfg=train_cfg, log_root=None)
+        runner, _ = registry.make_alg_runner(
+            env, args=get_args(["--device", "cpu", "--seed", "11"]), train_cfg=train_cfg, log_root=None
+        )
         runner.learn(1)
         runner.learn(1)
         return env, runner.alg.actor.state_dict()

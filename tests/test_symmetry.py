@@ -27,8 +27,12 @@ from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 
 N = 2
-ALGORITHM_SYMMETRY = {"use_data_augmentation": True, "use_mirror_loss": True, "mirror_loss_coeff": 0.1,
-                      "data_augmentation_func": "sts_gym.envs.g1.g1_sts_symmetry:mirror_g1_sts"}
+ALGORITHM_SYMMETRY = {
+    "use_data_augmentation": True,
+    "use_mirror_loss": True,
+    "mirror_loss_coeff": 0.1,
+    "data_augmentation_func": "sts_gym.envs.g1.g1_sts_symmetry:mirror_g1_sts",
+}
 
 
 def make_env(n: int = N):
@@ -82,8 +86,10 @@ def test_the_joint_table_is_the_name_rule_and_mirroring_twice_is_the_identity(en
     obs = env.get_observations()
     assert mirror.tables["policy"][0].numel() == obs["policy"].shape[1] == 97
     assert mirror.tables["critic"][0].numel() == obs["critic"].shape[1]
-    x = TensorDict({"policy": torch.randn(5, obs["policy"].shape[1]), "critic": torch.randn(5, obs["critic"].shape[1])},
-                   batch_size=[5])
+    x = TensorDict(
+        {"policy": torch.randn(5, obs["policy"].shape[1]), "critic": torch.randn(5, obs["critic"].shape[1])},
+        batch_size=[5],
+    )
     twice = mirror.observations(mirror.observations(x))
     for k in ("policy", "critic"):
         torch.testing.assert_close(twice[k], x[k], atol=0, rtol=0)
@@ -99,8 +105,7 @@ def test_the_touch_corners_swap_with_their_mirror_corners(env):
 
     def mirrored(n: str) -> str:  # left foot <-> right foot, and the corner's own left <-> right
         side, x, y, *_ = n.split("_")
-        return "_".join(({"left": "right", "right": "left"}[side], x, {"left": "right", "right": "left"}[y],
-                         "touch"))
+        return "_".join(({"left": "right", "right": "left"}[side], x, {"left": "right", "right": "left"}[y], "touch"))
 
     assert [names[k] for k in perm] == [mirrored(n) for n in names]
 
@@ -118,8 +123,9 @@ def test_a_term_without_a_mirror_rule_or_a_wrong_rule_is_an_error(env):
 def test_a_pair_sign_or_a_missing_pair_that_the_model_contradicts_is_an_error(env):
     def fake(pairs: dict) -> types.SimpleNamespace:
         cfg = types.SimpleNamespace(asset=types.SimpleNamespace(mirror_pairs=pairs))
-        return types.SimpleNamespace(joint_names=env.joint_names, mj_model=env.mj_model, root_body=env.root_body,
-                                     cfg=cfg)
+        return types.SimpleNamespace(
+            joint_names=env.joint_names, mj_model=env.mj_model, root_body=env.root_body, cfg=cfg
+        )
 
     groups = copy.deepcopy(dict(env.cfg.asset.mirror_pairs))
     legs = list(groups["legs"])
@@ -285,10 +291,17 @@ def test_the_augmentation_follows_rsl_rls_contract(env):
 def test_a_ppo_update_with_symmetry_runs(env):
     _, train_cfg = task_registry.get_cfgs("g1_sts")
     assert train_cfg.algorithm.symmetry_cfg is None  # off unless asked
-    sets = ["--set", f"train.algorithm.symmetry_cfg={ALGORITHM_SYMMETRY!r}",
-            "--set", "train.runner.num_steps_per_env=4", "--set", "train.algorithm.num_mini_batches=2"]
-    runner, train_cfg = task_registry.make_alg_runner(env, "g1_sts", get_args(["--device", "cpu", *sets]),
-                                                      log_root=None)
+    sets = [
+        "--set",
+        f"train.algorithm.symmetry_cfg={ALGORITHM_SYMMETRY!r}",
+        "--set",
+        "train.runner.num_steps_per_env=4",
+        "--set",
+        "train.algorithm.num_mini_batches=2",
+    ]
+    runner, train_cfg = task_registry.make_alg_runner(
+        env, "g1_sts", get_args(["--device", "cpu", *sets]), log_root=None
+    )
     assert runner.alg.symmetry is not None and runner.alg.symmetry.use_data_augmentation
     seen: dict[str, object] = {}
     augment, update = runner.alg.symmetry.data_augmentation_func, runner.alg.update

@@ -59,8 +59,12 @@ def test_g1_sts_takes_its_robot_from_robots_g1():
     assert (unitree.control.joint_armature, unitree.control.joint_frictionloss) == (None, None)
     assert G1_UNITREE.joint_names == G1.joint_names and G1_UNITREE.action_scale == G1.action_scale
     legs = cfg.asset.mirror_pairs["legs"]
-    assert [(p.left, p.sign) for p in legs[:4]] == [("left_hip_pitch_joint", 1.0), ("left_hip_roll_joint", -1.0),
-                                                    ("left_hip_yaw_joint", -1.0), ("left_knee_joint", 1.0)]
+    assert [(p.left, p.sign) for p in legs[:4]] == [
+        ("left_hip_pitch_joint", 1.0),
+        ("left_hip_roll_joint", -1.0),
+        ("left_hip_yaw_joint", -1.0),
+        ("left_knee_joint", 1.0),
+    ]
 
 
 def test_a_robot_description_checks_its_lists():
@@ -76,8 +80,11 @@ def test_an_unset_robot_field_is_named_at_env_build(path):
     section, name = path.split(".")
     cfg = StandCfg()
     setattr(getattr(cfg, section), name, [] if isinstance(getattr(getattr(cfg, section), name), list) else None)
-    with pytest.raises(TaskConfigError, match=rf"cfg\.{section}\.{name} is not set .*set it in the task config's "
-                                              rf"`class {section}`.*sts_gym/robots/"):
+    with pytest.raises(
+        TaskConfigError,
+        match=rf"cfg\.{section}\.{name} is not set .*set it in the task config's "
+        rf"`class {section}`.*sts_gym/robots/",
+    ):
         Humanoid(cfg, "cpu")
     assert issubclass(TaskConfigError, UserError)
 
@@ -123,18 +130,28 @@ def test_terminations_follow_the_declared_terms(stand):
     assert env.terminated_buf.tolist() == [False, False]
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda t: setattr(t.terms, "com_heigth_below", TerminationTerm(params={"z": 0.3})),
-     r"cfg\.termination\.terms\.com_heigth_below: Humanoid has no method _terminate_com_heigth_below; its "
-     r"terminations: abs_pitch_above, abs_roll_above, com_height_below"),
-    (lambda t: setattr(t.terms, "com_height_below", TerminationTerm(params={"h": 0.3})),
-     r"cfg\.termination\.terms\.com_height_below\.params: unknown 'h' and missing 'z' for "
-     r"Humanoid\._terminate_com_height_below\(z\)"),
-    (lambda t: setattr(t.terms, "abs_roll_above", 0.5), r"must be a TerminationTerm\(params=\{\.\.\.\}\) or None"),
-    (lambda t: setattr(t, "com_z_below", 0.3), r"cfg\.termination\.com_z_below: terminations are now one "
-                                                r"TerminationTerm"),
-    (lambda t: setattr(t, "terms", None), r"cfg\.termination\.terms is not set"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            lambda t: setattr(t.terms, "com_heigth_below", TerminationTerm(params={"z": 0.3})),
+            r"cfg\.termination\.terms\.com_heigth_below: Humanoid has no method _terminate_com_heigth_below; its "
+            r"terminations: abs_pitch_above, abs_roll_above, com_height_below",
+        ),
+        (
+            lambda t: setattr(t.terms, "com_height_below", TerminationTerm(params={"h": 0.3})),
+            r"cfg\.termination\.terms\.com_height_below\.params: unknown 'h' and missing 'z' for "
+            r"Humanoid\._terminate_com_height_below\(z\)",
+        ),
+        (lambda t: setattr(t.terms, "abs_roll_above", 0.5), r"must be a TerminationTerm\(params=\{\.\.\.\}\) or None"),
+        (
+            lambda t: setattr(t, "com_z_below", 0.3),
+            r"cfg\.termination\.com_z_below: terminations are now one "
+            r"TerminationTerm",
+        ),
+        (lambda t: setattr(t, "terms", None), r"cfg\.termination\.terms is not set"),
+    ],
+)
 def test_termination_term_errors(change, message):
     cfg = StandCfg()
     change(cfg.termination)
@@ -142,12 +159,18 @@ def test_termination_term_errors(change, message):
         Humanoid(cfg, "cpu")
 
 
-@pytest.mark.parametrize("policy, message", [
-    (["gravity", "gyroo"], r"cfg\.observations\.policy: Humanoid has no method _obs_gyroo; its observation terms: "
-                           r"acc, actions, beta_max, com_height, com_vel, dof_pos"),
-    (["gravity", "gravity"], r"'gravity' is listed twice"),
-    ([], r"must be a non-empty list"),
-])
+@pytest.mark.parametrize(
+    "policy, message",
+    [
+        (
+            ["gravity", "gyroo"],
+            r"cfg\.observations\.policy: Humanoid has no method _obs_gyroo; its observation terms: "
+            r"acc, actions, beta_max, com_height, com_vel, dof_pos",
+        ),
+        (["gravity", "gravity"], r"'gravity' is listed twice"),
+        ([], r"must be a non-empty list"),
+    ],
+)
 def test_observation_term_errors(policy, message):
     cfg = StandCfg()
     cfg.observations.policy = policy
@@ -165,8 +188,9 @@ def test_critic_extras_are_declared_observation_terms():
     assert torch.equal(critic[:, -4:-1], env.com_vel.clamp(-100, 100))
     assert torch.equal(critic[:, -1], env.head_height)
     cfg.observations.critic_extra = ["head_heigth"]
-    with pytest.raises(TaskConfigError,
-                       match=r"cfg\.observations\.critic_extra: Humanoid has no method _obs_head_heigth"):
+    with pytest.raises(
+        TaskConfigError, match=r"cfg\.observations\.critic_extra: Humanoid has no method _obs_head_heigth"
+    ):
         Humanoid(cfg, "cpu")
 
 
@@ -189,8 +213,18 @@ def test_g1_sts_declares_the_papers_observation_and_the_noise_follows_its_terms(
 
 def test_set_turns_a_termination_term_off_or_changes_its_params():
     cfg, _ = task_registry.get_cfgs("g1_sts")
-    update_cfg_from_args(cfg, None, get_args(["--set", "termination.terms.abs_pitch_above=None",
-                                              "--set", "termination.terms.com_height_below.params.z=0.3"]))
+    update_cfg_from_args(
+        cfg,
+        None,
+        get_args(
+            [
+                "--set",
+                "termination.terms.abs_pitch_above=None",
+                "--set",
+                "termination.terms.com_height_below.params.z=0.3",
+            ]
+        ),
+    )
     assert cfg.termination.terms.abs_pitch_above is None
     assert cfg.termination.terms.com_height_below == TerminationTerm(params={"z": 0.3})
     with pytest.raises(ConfigOverrideError, match=r"termination\.terms\.abs_roll_above is a config section"):
@@ -202,6 +236,9 @@ def test_an_old_proprioception_override_is_an_error():
         def proprioception(self):
             return self.dof_pos
 
-    with pytest.raises(TaskConfigError, match=r"Old\.proprioception\(\): the policy observation is now "
-                                              r"cfg\.observations\.policy"):
+    with pytest.raises(
+        TaskConfigError,
+        match=r"Old\.proprioception\(\): the policy observation is now "
+        r"cfg\.observations\.policy",
+    ):
         Old(StandCfg(), "cpu")

@@ -38,13 +38,17 @@ def test_the_shipped_policies_match_their_tasks(task):
 
 
 def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):
-    ckpt = _run_folder(tmp_path, asset__foot_contacts="released_spheres", control__joint_frictionloss=None,
-                       sim__substeps=5)
+    ckpt = _run_folder(
+        tmp_path, asset__foot_contacts="released_spheres", control__joint_frictionloss=None, sim__substeps=5
+    )
     cfg, _ = task_registry.get_cfgs("g1_sts")
     cfg.env.episode_length_s = 5.0  # the protocol's to set: not compared
     found = {d["key"]: (d["trained"], d["now"]) for d in trained_config_differences(ckpt, cfg)}
-    assert found == {"asset.foot_contacts": ("released_spheres", "model"), "control.joint_frictionloss": (None, 0.3),
-                     "sim.substeps": (5, 10)}
+    assert found == {
+        "asset.foot_contacts": ("released_spheres", "model"),
+        "control.joint_frictionloss": (None, 0.3),
+        "sim.substeps": (5, 10),
+    }
 
 
 def test_action_scales_compare_by_value_whichever_way_they_were_given(tmp_path, capsys):

@@ -78,9 +78,14 @@ def test_an_unknown_task_is_one_line_listing_the_registered_ones(script, capsys)
 
 def test_evaluate_py_exits_2_for_an_unknown_task():
     """It used to raise SystemExit(str): exit code 1."""
-    r = subprocess.run([sys.executable, "-m", "sts_gym.scripts.evaluate", "--task", "nope", "--device", "cpu"],
-                       capture_output=True, text=True, cwd=STS_GYM_ROOT_DIR, timeout=300,
-                       env={**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR})
+    r = subprocess.run(
+        [sys.executable, "-m", "sts_gym.scripts.evaluate", "--task", "nope", "--device", "cpu"],
+        capture_output=True,
+        text=True,
+        cwd=STS_GYM_ROOT_DIR,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": STS_GYM_ROOT_DIR},
+    )
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error: unknown --task 'nope'")
 
 
@@ -89,20 +94,25 @@ def test_seat_heights_the_robot_cannot_sit_on_are_refused_before_the_generator_r
     with pytest.raises(SystemExit) as e:
         evaluate_main(["--device", "cpu", "--seat-heights", "0.05", "0.31", "0.44", "0.9"])
     assert e.value.code == 2
-    assert ("error: --seat-heights must be seat tops the robot can sit on, 0.12-0.43 m for this model, got "
-            "[0.05, 0.44, 0.9]") in capsys.readouterr().err
+    assert (
+        "error: --seat-heights must be seat tops the robot can sit on, 0.12-0.43 m for this model, got "
+        "[0.05, 0.44, 0.9]"
+    ) in capsys.readouterr().err
 
 
 def test_more_lanes_than_the_library_has_is_refused_before_the_checkpoint_is_looked_for(tmp_path, capsys):
-    for call in (evaluate("--lanes", "99", "--logdir", str(tmp_path)),
-                 lambda: ablate_main(["--device", "cpu", "--lanes", "99", "--runs", "full=x", "--variants", "full"])):
+    for call in (
+        evaluate("--lanes", "99", "--logdir", str(tmp_path)),
+        lambda: ablate_main(["--device", "cpu", "--lanes", "99", "--runs", "full=x", "--variants", "full"]),
+    ):
         assert error_line(call, capsys) == "error: --lanes must be in 1..8 (the pose library's lanes), got 99"
 
 
 @pytest.mark.parametrize("lane", ["99", "-1"])
 def test_play_checks_lane_before_building_the_env(lane, capsys):
     assert error_line(play("--lane", lane), capsys) == (
-        f"error: --lane must be a chair lane of the pose library, 0..7, got {lane}")
+        f"error: --lane must be a chair lane of the pose library, 0..7, got {lane}"
+    )
 
 
 @pytest.mark.parametrize("script", [train, play, evaluate])
@@ -111,22 +121,26 @@ def test_a_cuda_device_on_a_machine_without_one(script, tmp_path, capsys):
         pytest.skip("needs a machine without CUDA")
     call = script("--device", "cuda", "--logdir", str(tmp_path))  # the later --device wins
     assert error_line(call, capsys) == (
-        "error: Device 'cuda' requested but CUDA is not available here; use --device cpu.")
+        "error: Device 'cuda' requested but CUDA is not available here; use --device cpu."
+    )
 
 
 def test_an_unknown_ablation_lists_the_task_s(tmp_path, capsys):
     assert error_line(train("--ablation", "nope", "--logdir", str(tmp_path)), capsys) == (
         "error: --ablation 'nope' is not an ablation of task g1_sts: choose one of rise_frac_off, cop_off, "
-        "schedule_off, omega_off")
+        "schedule_off, omega_off"
+    )
     assert not list(tmp_path.iterdir())
 
 
 def test_resuming_in_another_curriculum_mode_is_refused_before_anything_is_built(shipped_run, capsys):
     run = next((shipped_run / "g1_sts").iterdir())
     line = error_line(train("--resume", "--logdir", str(shipped_run), "--set", "curriculum.mode='global'"), capsys)
-    assert line == (f"error: --resume: {run / 'model_2655.pt'} was trained with curriculum.mode 'per_env', this "
-                    "config's is 'global', and a run keeps its mode: resume with --set curriculum.mode='per_env', or "
-                    "train the other mode from scratch (without --resume)")
+    assert line == (
+        f"error: --resume: {run / 'model_2655.pt'} was trained with curriculum.mode 'per_env', this "
+        "config's is 'global', and a run keeps its mode: resume with --set curriculum.mode='per_env', or "
+        "train the other mode from scratch (without --resume)"
+    )
     assert [p.name for p in (shipped_run / "g1_sts").iterdir()] == [run.name]  # no new run folder
 
 
@@ -136,7 +150,8 @@ def test_a_log_or_output_folder_that_cannot_be_written_is_refused_before_any_wor
     blocker.write_text("not a folder")
     under = blocker / "logs"
     assert error_line(train("--logdir", str(under)), capsys) == (
-        f"error: cannot write to {under / 'g1_sts'}: {blocker} is a file, not a folder; pick another --logdir")
+        f"error: cannot write to {under / 'g1_sts'}: {blocker} is a file, not a folder; pick another --logdir"
+    )
     for script in (play, evaluate):
         line = error_line(script("--logdir", str(shipped_run), "--load_run", "-1", "--out", str(under)), capsys)
         assert line == f"error: cannot write to {under}: {blocker} is a file, not a folder; pick another --out"
@@ -146,11 +161,16 @@ def test_a_log_or_output_folder_that_cannot_be_written_is_refused_before_any_wor
 def test_make_pose_library_exits_2_for_a_seat_it_cannot_sit_on(tmp_path, capsys):
     """It used to raise SystemExit(str): exit code 1."""
     with pytest.raises(SystemExit) as e:
-        make_pose_library.main(["--seat-heights", "0.9", "--out", str(tmp_path / "poses.npz"), "--workers", "1",
-                                "--no-progress"])
+        make_pose_library.main(
+            ["--seat-heights", "0.9", "--out", str(tmp_path / "poses.npz"), "--workers", "1", "--no-progress"]
+        )
     assert e.value.code == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(
-        "error: seat height 0.9000 m: the robot cannot sit on it (outside the feasible range")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith("error: seat height 0.9000 m: the robot cannot sit on it (outside the feasible range")
+    )
     assert not list(tmp_path.iterdir())
 
 
@@ -173,6 +193,8 @@ def test_a_disk_that_fills_during_a_save_is_one_line_and_keeps_the_previous_file
 
     line = error_line(save, capsys)
     assert line.startswith(f"error: cannot write {path}: No space left on device (")
-    assert line.endswith("MiB free there); the file it would replace is kept as it was: free some space and run "
-                         "again (a training goes on from its last checkpoint with --resume)")
+    assert line.endswith(
+        "MiB free there); the file it would replace is kept as it was: free some space and run "
+        "again (a training goes on from its last checkpoint with --resume)"
+    )
     assert path.read_bytes() == b"the previous checkpoint" and [p.name for p in tmp_path.iterdir()] == [path.name]

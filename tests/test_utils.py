@@ -241,8 +241,17 @@ def test_get_args_defaults():
     assert os.path.isdir(os.path.join(STS_GYM_ROOT_DIR, "sts_gym"))
     for name in ("resume", "headless", "distributed"):
         assert getattr(args, name) is False
-    for name in ("experiment_name", "run_name", "load_run", "checkpoint", "num_envs", "seed",
-                 "max_iterations", "device", "ablation"):
+    for name in (
+        "experiment_name",
+        "run_name",
+        "load_run",
+        "checkpoint",
+        "num_envs",
+        "seed",
+        "max_iterations",
+        "device",
+        "ablation",
+    ):
         assert getattr(args, name) is None
 
 
@@ -326,7 +335,12 @@ def test_update_cfg_from_args_overrides_only_given_values():
     assert env_cfg.env.num_envs == 3 and env_cfg.seed == 7 and train_cfg.seed == 7
     r = train_cfg.runner
     assert (r.max_iterations, r.resume, r.experiment_name, r.run_name, r.load_run, r.checkpoint) == (
-        9, True, "e", "r", "myrun", 4,
+        9,
+        True,
+        "e",
+        "r",
+        "myrun",
+        4,
     )
     assert update_cfg_from_args(None, None, args) == (None, None)
     assert update_cfg_from_args(env_cfg, None, argparse.Namespace()) == (env_cfg, None)  # missing attrs ok
@@ -396,8 +410,12 @@ def test_registry_import_is_light():
 
 
 def test_registry_unknown_task_lists_registered(registry):
-    for call in (registry.get_task_class, registry.get_cfgs, registry.make_env,
-                 lambda name: registry.build_env(name, EnvCfg(), "cpu")):
+    for call in (
+        registry.get_task_class,
+        registry.get_cfgs,
+        registry.make_env,
+        lambda name: registry.build_env(name, EnvCfg(), "cpu"),
+    ):
         with pytest.raises(ValueError, match=r"^unknown --task 'nope'; registered tasks: dummy \("):
             call("nope")
 

@@ -50,11 +50,16 @@ class FootSpheres:
     def from_config(cls, name: str, values: dict) -> FootSpheres:
         """From a config dict (the fields above; lists for tuples), naming the set in any error."""
         try:
-            spheres = cls(**{k: tuple(map(tuple, v)) if k == "centres" else tuple(v) if isinstance(v, list) else v
-                             for k, v in values.items()})
+            spheres = cls(
+                **{
+                    k: tuple(map(tuple, v)) if k == "centres" else tuple(v) if isinstance(v, list) else v
+                    for k, v in values.items()
+                }
+            )
         except TypeError as e:
-            raise FootContactError(f"asset.foot_contact_sets[{name!r}]: {e}; fields: centres, radius, friction, "
-                                   "priority, condim, solref") from None
+            raise FootContactError(
+                f"asset.foot_contact_sets[{name!r}]: {e}; fields: centres, radius, friction, priority, condim, solref"
+            ) from None
         except FootContactError as e:
             raise FootContactError(f"asset.foot_contact_sets[{name!r}]: {e}") from None
         return spheres
@@ -114,8 +119,9 @@ def replace_foot_collisions(spec: mujoco.MjSpec, foot_bodies: list[str], spheres
             s.rgba = [0.9, 0.4, 0.1, 1.0]
 
 
-def load_with_foot_spheres(path: str | Path, foot_bodies: list[str],
-                           spheres: FootSpheres) -> tuple[mujoco.MjModel, mujoco.MjModel]:
+def load_with_foot_spheres(
+    path: str | Path, foot_bodies: list[str], spheres: FootSpheres
+) -> tuple[mujoco.MjModel, mujoco.MjModel]:
     """(the model with `spheres` as its foot contacts, the model as the file compiles it). Raises
     FootContactError if the spheres would move a sole by more than SOLE_TOLERANCE."""
     spec = mujoco.MjSpec.from_file(str(path))
@@ -129,5 +135,6 @@ def load_with_foot_spheres(path: str | Path, foot_bodies: list[str],
         raise FootContactError(
             f"the foot spheres put the sole of {foot_bodies[worst]!r} at z = {after[worst]:.4f} m in its frame, the "
             f"model's is at {before[worst]:.4f} m: the pose library's poses would start in or above the floor; "
-            f"move the centres (or the radius) so that the lowest sphere touches z = {before[worst]:.4f}")
+            f"move the centres (or the radius) so that the lowest sphere touches z = {before[worst]:.4f}"
+        )
     return edited, as_file

@@ -30,11 +30,35 @@ G1_ACTION_SCALE = _LEG_SCALE * 2 + _WAIST_SCALE + _ARM_SCALE * 2
 # (g1_29dof_figures.json: paper_protocol_figures.released_actuation.kv_as_trained_Nms_per_rad, G1_JOINTS order).
 PAPER_KP = (200.0,) * 29
 PAPER_KV = (
-    54.405, 50.072, 12.436, 20.045, 6.394, 5.765,
-    54.405, 50.073, 12.432, 20.045, 6.394, 5.765,
-    29.455, 47.232, 44.545,
-    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
-    21.156, 17.068, 12.799, 11.927, 5.76, 6.883, 6.155,
+    54.405,
+    50.072,
+    12.436,
+    20.045,
+    6.394,
+    5.765,
+    54.405,
+    50.073,
+    12.432,
+    20.045,
+    6.394,
+    5.765,
+    29.455,
+    47.232,
+    44.545,
+    21.156,
+    17.068,
+    12.799,
+    11.927,
+    5.76,
+    6.883,
+    6.155,
+    21.156,
+    17.068,
+    12.799,
+    11.927,
+    5.76,
+    6.883,
+    6.155,
 )
 # The released model's armature on every actuated joint, and its joint friction (N m; it costs a few per cent of
 # env-steps/s, docs/method.md; `--set control.joint_frictionloss=None` leaves it out).
@@ -64,8 +88,10 @@ RELEASED_FOOT_SPHERES = FootSpheres(
 
 def _mirror(joints: tuple[str, ...]) -> tuple[MirrorPair, ...]:
     # pitch-like joints mirror to the same angle, roll/yaw joints to the opposite one
-    return tuple(MirrorPair(f"left_{j}_joint", f"right_{j}_joint", 1.0 if ("pitch" in j or j in ("knee", "elbow"))
-                            else -1.0) for j in joints)
+    return tuple(
+        MirrorPair(f"left_{j}_joint", f"right_{j}_joint", 1.0 if ("pitch" in j or j in ("knee", "elbow")) else -1.0)
+        for j in joints
+    )
 
 
 # The paper's G1: released model, gains as trained, armature and friction as released.

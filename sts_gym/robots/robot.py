@@ -52,15 +52,20 @@ class HumanoidRobot:
         n = len(self.joint_names)
         for name in ("action_scale", "kp", "kd"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"robot {self.name!r}: {name} has {len(getattr(self, name))} entries, "
-                                 f"joint_names has {n}")
+                raise ValueError(
+                    f"robot {self.name!r}: {name} has {len(getattr(self, name))} entries, joint_names has {n}"
+                )
         known = set(self.joint_names)
-        named = [p.left for g in self.mirror_pairs.values() for p in g] + [
-            p.right for g in self.mirror_pairs.values() for p in g] + list(self.yaw_joints)
+        named = (
+            [p.left for g in self.mirror_pairs.values() for p in g]
+            + [p.right for g in self.mirror_pairs.values() for p in g]
+            + list(self.yaw_joints)
+        )
         unknown = [j for j in named if j not in known]
         if unknown:
-            raise ValueError(f"robot {self.name!r}: mirror_pairs / yaw_joints name joints not in joint_names: "
-                             f"{unknown}")
+            raise ValueError(
+                f"robot {self.name!r}: mirror_pairs / yaw_joints name joints not in joint_names: {unknown}"
+            )
 
     @property
     def num_actions(self) -> int:
@@ -69,18 +74,32 @@ class HumanoidRobot:
     def asset_cfg(self) -> type:
         """A config class of the robot's `asset` fields, to mix into a task's: `class asset(G1.asset_cfg(),
         HumanoidCfg.asset)` (lists, so that `--set` can edit them)."""
-        fields = dict(scene_xml=self.scene_xml, joint_names=list(self.joint_names), root_body=self.root_body,
-                      torso_body=self.torso_body, head_site=self.head_site, gyro_sensor=self.gyro_sensor,
-                      acc_sensor=self.acc_sensor, foot_bodies=list(self.foot_bodies), foot_sites=list(self.foot_sites),
-                      foot_touch_sensors=list(self.foot_touch_sensors), mirror_pairs=dict(self.mirror_pairs),
-                      yaw_joints=list(self.yaw_joints),
-                      foot_contact_sets={k: asdict(v) for k, v in self.foot_contact_sets.items()})
+        fields = dict(
+            scene_xml=self.scene_xml,
+            joint_names=list(self.joint_names),
+            root_body=self.root_body,
+            torso_body=self.torso_body,
+            head_site=self.head_site,
+            gyro_sensor=self.gyro_sensor,
+            acc_sensor=self.acc_sensor,
+            foot_bodies=list(self.foot_bodies),
+            foot_sites=list(self.foot_sites),
+            foot_touch_sensors=list(self.foot_touch_sensors),
+            mirror_pairs=dict(self.mirror_pairs),
+            yaw_joints=list(self.yaw_joints),
+            foot_contact_sets={k: asdict(v) for k, v in self.foot_contact_sets.items()},
+        )
         return type(f"{self.name}_asset", (), fields)
 
     def control_cfg(self) -> type:
         """A config class of the robot's `control` fields: `class control(G1.control_cfg(), HumanoidCfg.control)`."""
-        fields = dict(action_scale=list(self.action_scale), kp=list(self.kp), kd=list(self.kd),
-                      joint_armature=self.armature, joint_frictionloss=self.frictionloss)
+        fields = dict(
+            action_scale=list(self.action_scale),
+            kp=list(self.kp),
+            kd=list(self.kd),
+            joint_armature=self.armature,
+            joint_frictionloss=self.frictionloss,
+        )
         return type(f"{self.name}_control", (), fields)
 
     def with_gains(self, kp, kd, armature: float | None = None, frictionloss: float | None = None) -> HumanoidRobot:

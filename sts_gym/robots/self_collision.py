@@ -18,8 +18,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-__all__ = ["compile_without_excludes", "random_joint_configurations", "robot_contacts", "robot_self_collides",
-           "touching_pairs"]
+__all__ = [
+    "compile_without_excludes",
+    "random_joint_configurations",
+    "robot_contacts",
+    "robot_self_collides",
+    "touching_pairs",
+]
 
 
 def compile_without_excludes(path: str | Path) -> mujoco.MjModel:
@@ -43,7 +48,7 @@ def robot_self_collides(mjm: mujoco.MjModel, root_body: str = "pelvis") -> bool:
     root = mjm.body(root_body).id
     bodies = [b for b in range(1, mjm.nbody) if mjm.body_rootid[b] == mjm.body_rootid[root]]
     for i, a in enumerate(bodies):
-        for b in bodies[i + 1:]:
+        for b in bodies[i + 1 :]:
             if b in (mjm.body_parentid[a], a) or a == mjm.body_parentid[b]:
                 continue
             if (mjm.body_contype[a] & mjm.body_conaffinity[b]) or (mjm.body_contype[b] & mjm.body_conaffinity[a]):
@@ -51,8 +56,9 @@ def robot_self_collides(mjm: mujoco.MjModel, root_body: str = "pelvis") -> bool:
     return False
 
 
-def robot_contacts(mjm: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray,
-                   root_body: str = "pelvis") -> list[tuple[str, str, float]]:
+def robot_contacts(
+    mjm: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, root_body: str = "pelvis"
+) -> list[tuple[str, str, float]]:
     """(body, body, signed distance) of each robot-robot contact at `qpos` (kinematics and collision only; the
     two body names sorted)."""
     robot = _robot_geom_mask(mjm, root_body)
@@ -68,8 +74,9 @@ def robot_contacts(mjm: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray,
     return out
 
 
-def touching_pairs(mjm: mujoco.MjModel, configurations: Iterable[np.ndarray],
-                   root_body: str = "pelvis") -> Counter[tuple[str, str]]:
+def touching_pairs(
+    mjm: mujoco.MjModel, configurations: Iterable[np.ndarray], root_body: str = "pelvis"
+) -> Counter[tuple[str, str]]:
     """For each body pair, the number of `configurations` (qpos rows) in which its geoms touch."""
     data = mujoco.MjData(mjm)
     counts: Counter[tuple[str, str]] = Counter()

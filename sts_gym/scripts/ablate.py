@@ -56,10 +56,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_common_args(p)
     add_protocol_args(p)
     g = p.add_argument_group("ablation")
-    g.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
-                   help="variants in the table (default: all five)")
-    g.add_argument("--runs", nargs="+", default=[], metavar="VARIANT=PATH",
-                   help="a run folder or checkpoint per variant, e.g. full=logs/g1_sts/2025-01-01_00-00-00")
+    g.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(VARIANTS),
+        choices=list(VARIANTS),
+        help="variants in the table (default: all five)",
+    )
+    g.add_argument(
+        "--runs",
+        nargs="+",
+        default=[],
+        metavar="VARIANT=PATH",
+        help="a run folder or checkpoint per variant, e.g. full=logs/g1_sts/2025-01-01_00-00-00",
+    )
     g.add_argument("--train", action="store_true", help="train the variants that have no --runs entry")
     args = p.parse_args(argv)
     check_protocol_args(p, args)
@@ -94,8 +104,17 @@ def train_variant(variant: str, args: argparse.Namespace) -> Path:
     experiment = args.experiment_name or train_cfg.runner.experiment_name
     exp_dir = Path(args.logdir or DEFAULT_LOG_ROOT) / experiment
     before = set(list_runs(str(exp_dir))) if exp_dir.is_dir() else set()
-    cmd = [sys.executable, str(TRAIN_SCRIPT), "--task", args.task, "--headless", "--run_name", variant,
-           "--logdir", str(args.logdir or DEFAULT_LOG_ROOT)]
+    cmd = [
+        sys.executable,
+        str(TRAIN_SCRIPT),
+        "--task",
+        args.task,
+        "--headless",
+        "--run_name",
+        variant,
+        "--logdir",
+        str(args.logdir or DEFAULT_LOG_ROOT),
+    ]
     if variant != "full":
         cmd += ["--ablation", variant]
     for flag in ("num_envs", "max_iterations", "seed", "device", "experiment_name"):
@@ -131,16 +150,26 @@ def main(argv: list[str] | None = None) -> dict:
         ckpt = checkpoint_of(runs[v])
         label, removed = VARIANTS[v]
         print(f"[ablate] evaluating {v}: {ckpt}", flush=True)
-        res = evaluate(ckpt, task=args.task, lanes=args.lanes, resets=resets, seat_heights=args.seat_heights,
-                       protocol=protocol_from_args(args), backend=args.backend, device=args.device, seed=seed,
-                       progress=False if args.no_progress else None)
+        res = evaluate(
+            ckpt,
+            task=args.task,
+            lanes=args.lanes,
+            resets=resets,
+            seat_heights=args.seat_heights,
+            protocol=protocol_from_args(args),
+            backend=args.backend,
+            device=args.device,
+            seed=seed,
+            progress=False if args.no_progress else None,
+        )
         results[v] = {"run": str(runs[v]), "removed_component": removed, **res.to_json(label)}
         rows[label if v == "full" else f"{label} (no {removed})"] = res.overall
     table = metrics.markdown_table(rows)
     out.mkdir(parents=True, exist_ok=True)
     data = {"schema": "sts_gym.ablation/1", "variants": results, "table_markdown": table}
-    write_texts_atomically({out / "ablation.json": json.dumps(data, indent=2, allow_nan=False),
-                            out / "ablation.md": table + "\n"})
+    write_texts_atomically(
+        {out / "ablation.json": json.dumps(data, indent=2, allow_nan=False), out / "ablation.md": table + "\n"}
+    )
     print(table)
     print(f"[ablate] wrote {out / 'ablation.json'} and {out / 'ablation.md'}")
     return data

@@ -57,8 +57,16 @@ def _median_rate(fn, steps: int, repeats: int, num_envs: int, device: str) -> fl
     return statistics.median(rates)
 
 
-STAGES = ("pre_physics_step", "sim.step", "compute_derived", "check_termination", "compute_reward",
-          "update_curriculum", "reset_idx", "compute_observations")
+STAGES = (
+    "pre_physics_step",
+    "sim.step",
+    "compute_derived",
+    "check_termination",
+    "compute_reward",
+    "update_curriculum",
+    "reset_idx",
+    "compute_observations",
+)
 
 
 @contextmanager
@@ -179,8 +187,11 @@ def capture_agreement(num_envs: int, device: str, steps: int = 60, seed: int = 7
             (ox, rx, dx, _), (oy, ry, dy, _) = res[id(x_env)], res[id(y_env)]
             ever_reset[name] |= dx | dy
             keep, o = ~ever_reset[name], out[name]
-            for key, x, y in (("policy_obs", ox["policy"], oy["policy"]), ("critic_obs", ox["critic"], oy["critic"]),
-                              ("reward", rx.unsqueeze(1), ry.unsqueeze(1))):
+            for key, x, y in (
+                ("policy_obs", ox["policy"], oy["policy"]),
+                ("critic_obs", ox["critic"], oy["critic"]),
+                ("reward", rx.unsqueeze(1), ry.unsqueeze(1)),
+            ):
                 diff = (x - y).abs()[keep]
                 worst = float(diff.max()) if diff.numel() else 0.0
                 o[key] = max(o[key], worst)
@@ -297,8 +308,10 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
 
 
 def _table(rows: list[dict]) -> str:
-    head = ("| num_envs | (a) bare | (b) VecEnv | (b) eager | (b)/(a) | (a)+PPO | (c) train | (c) eager | "
-            "(c)/((a)+PPO) | GPU MiB |")
+    head = (
+        "| num_envs | (a) bare | (b) VecEnv | (b) eager | (b)/(a) | (a)+PPO | (c) train | (c) eager | "
+        "(c)/((a)+PPO) | GPU MiB |"
+    )
     lines = [head, "|" + "---|" * 10]
     for r in rows:
         mem = r.get("gpu_mem_total_mib")
@@ -321,11 +334,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--ppo-iterations", type=int, default=3)
     p.add_argument("--eager", action="store_true", help="do not capture the env step (both lines then time it eager)")
-    p.add_argument("--check-capture", action="store_true",
-                   help="also step a captured and an eager env side by side and report their largest difference")
+    p.add_argument(
+        "--check-capture",
+        action="store_true",
+        help="also step a captured and an eager env side by side and report their largest difference",
+    )
     p.add_argument("--out", type=Path, default=Path("benchmark.json"))
-    p.add_argument("--no-progress", action="store_true",
-                   help="no progress bar over the sizes (there is none unless stdout is a terminal)")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar over the sizes (there is none unless stdout is a terminal)",
+    )
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     device = a.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
@@ -348,8 +367,21 @@ def main(argv: list[str] | None = None) -> None:
     with progress_bar(total=len(sizes), desc="benchmark", unit="size", show=False if a.no_progress else None) as bar:
         for n in sizes:  # a fresh process per size: clean GPU memory numbers, no graph or cache interplay
             bar.set_postfix(num_envs=n)
-            cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--device", device, "--steps",
-                   str(steps), "--repeats", str(a.repeats), "--ppo-iterations", str(a.ppo_iterations)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--single",
+                "--num-envs",
+                str(n),
+                "--device",
+                device,
+                "--steps",
+                str(steps),
+                "--repeats",
+                str(a.repeats),
+                "--ppo-iterations",
+                str(a.ppo_iterations),
+            ]
             cmd += (["--check-capture"] if a.check_capture else []) + (["--eager"] if a.eager else [])
             res = subprocess.run(cmd, capture_output=True, text=True)
             if res.returncode != 0:
@@ -362,27 +394,35 @@ def main(argv: list[str] | None = None) -> None:
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items())
         print(f"num_envs={r['num_envs']} ms per step by stage (synchronised): {stages}")
-        print(f"num_envs={r['num_envs']} (b) against its own physics (sim.step {r['stage_ms']['sim.step']:.2f} ms "
-              f"under random actions, against (a)'s {1000 * r['num_envs'] / r['bare_steps_per_s']:.2f} ms held): "
-              f"{r['vecenv_over_own_physics']:.2f}")
+        print(
+            f"num_envs={r['num_envs']} (b) against its own physics (sim.step {r['stage_ms']['sim.step']:.2f} ms "
+            f"under random actions, against (a)'s {1000 * r['num_envs'] / r['bare_steps_per_s']:.2f} ms held): "
+            f"{r['vecenv_over_own_physics']:.2f}"
+        )
         ops = r["torch_ops_per_step"]
-        print(f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
-              + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES))
+        print(
+            f"num_envs={r['num_envs']} torch ops per step: {ops['total']:.0f} in all; "
+            + ", ".join(f"{k} {ops[k]:.0f}" for k in STAGES)
+        )
         if r.get("capture_failure"):
             which = "every line is eager" if not r.get("captured") else "(b) was captured, (c) ran eager"
             print(f"num_envs={r['num_envs']} capturing the env step FAILED, {which}: {r['capture_failure']}")
         if "capture_check" in r:
             c = r["capture_check"]
-            print(f"num_envs={r['num_envs']} capture check over {c['steps']} steps: {c['captures']} capture(s), "
-                  f"{c['replays']} replays, {c['rebound_state_tensors']} state tensors kept in place"
-                  + (f"; CAPTURE FAILED: {c['capture_failure']}" if c["capture_failure"] else ""))
+            print(
+                f"num_envs={r['num_envs']} capture check over {c['steps']} steps: {c['captures']} capture(s), "
+                f"{c['replays']} replays, {c['rebound_state_tensors']} state tensors kept in place"
+                + (f"; CAPTURE FAILED: {c['capture_failure']}" if c["capture_failure"] else "")
+            )
             for name in ("captured_vs_eager", "eager_vs_eager"):
                 d = c[name]
-                print(f"  {name.replace('_', ' ')} ({d['envs_compared']} envs never reset): max |diff| first step / "
-                      f"all steps: policy obs {d['policy_obs_first_step']:.3g} / {d['policy_obs']:.3g}, critic obs "
-                      f"{d['critic_obs_first_step']:.3g} / {d['critic_obs']:.3g}, reward "
-                      f"{d['reward_first_step']:.3g} / {d['reward']:.3g}; steps with differing dones "
-                      f"{d['done_mismatch_steps']}")
+                print(
+                    f"  {name.replace('_', ' ')} ({d['envs_compared']} envs never reset): max |diff| first step / "
+                    f"all steps: policy obs {d['policy_obs_first_step']:.3g} / {d['policy_obs']:.3g}, critic obs "
+                    f"{d['critic_obs_first_step']:.3g} / {d['critic_obs']:.3g}, reward "
+                    f"{d['reward_first_step']:.3g} / {d['reward']:.3g}; steps with differing dones "
+                    f"{d['done_mismatch_steps']}"
+                )
     best = max(rows, key=lambda r: r["train_steps_per_s"])
     report = {"device": device, "card": rows[0].get("card", "cpu"), "rows": rows, "best_num_envs": best["num_envs"]}
     a.out.write_text(json.dumps(report, indent=2))

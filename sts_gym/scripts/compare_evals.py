@@ -29,12 +29,14 @@ def report_stem(out: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> Comparison:
-    p = argparse.ArgumentParser(prog="compare_evals.py", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="compare_evals.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("a", type=Path, help="evaluation*.json of A")
     p.add_argument("b", type=Path, help="evaluation*.json of B")
-    p.add_argument("--out", type=Path, default=None,
-                   help="also write <out>.json and <out>.md (a .json or .md ending is dropped)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="also write <out>.json and <out>.md (a .json or .md ending is dropped)"
+    )
     args = p.parse_args(argv)
     try:
         result = compare(load_evaluation(args.a), load_evaluation(args.b))

@@ -81,12 +81,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--figures", action="store_true", help="also write the paper's figures of one rollout")
     g.add_argument("--no-video", dest="no_video", action="store_true", help="with --figures: skip the MP4")
     g.add_argument("--name", type=str, default=None, help="row name in the table (default: Full)")
-    g.add_argument("--beta-max", dest="beta_max", type=float, default=None,
-                   help="off the protocol: run at this action bound instead of the checkpoint's (files get a "
-                        "_beta_<value> suffix)")
+    g.add_argument(
+        "--beta-max",
+        dest="beta_max",
+        type=float,
+        default=None,
+        help="off the protocol: run at this action bound instead of the checkpoint's (files get a "
+        "_beta_<value> suffix)",
+    )
     g = p.add_argument_group("push sweep (a task with fixed-force pushes: g1_stand)")
-    g.add_argument("--forces", type=float, nargs="*", default=None, metavar="N",
-                   help="push forces to sweep, increasing, in N (default: 0 25 ... 300)")
+    g.add_argument(
+        "--forces",
+        type=float,
+        nargs="*",
+        default=None,
+        metavar="N",
+        help="push forces to sweep, increasing, in N (default: 0 25 ... 300)",
+    )
     g.add_argument("--seconds", type=float, default=None, help="rollout length (s; default: the task's episode)")
     return p
 
@@ -96,19 +107,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     check_protocol_args(p, args)
     if args.beta_max is not None and not (math.isfinite(args.beta_max) and args.beta_max > 0):
-        p.error(f"--beta-max must be a positive number (the delta law's action bound, 0.7 for the shipped policy), "
-                f"got {args.beta_max}")
+        p.error(
+            f"--beta-max must be a positive number (the delta law's action bound, 0.7 for the shipped policy), "
+            f"got {args.beta_max}"
+        )
     if args.num_envs is not None:
-        p.error("--num_envs is not used here: the batch is --lanes x --resets (one env per trial; --forces x --resets "
-                "for a push sweep)")
+        p.error(
+            "--num_envs is not used here: the batch is --lanes x --resets (one env per trial; --forces x --resets "
+            "for a push sweep)"
+        )
     return args
 
 
 SIT_TO_STAND, PUSH_SWEEP = "sit-to-stand protocol", "push sweep"
 # The flags only one protocol takes (argparse dest -> spelling).
 PROTOCOL_FLAGS = {
-    SIT_TO_STAND: {"lanes": "--lanes", "steps": "--steps", "seat_heights": "--seat-heights", "figures": "--figures",
-                   "no_video": "--no-video", "name": "--name", "beta_max": "--beta-max"},
+    SIT_TO_STAND: {
+        "lanes": "--lanes",
+        "steps": "--steps",
+        "seat_heights": "--seat-heights",
+        "figures": "--figures",
+        "no_video": "--no-video",
+        "name": "--name",
+        "beta_max": "--beta-max",
+    },
     PUSH_SWEEP: {"forces": "--forces", "seconds": "--seconds"},
 }
 
@@ -146,8 +168,9 @@ def check_protocol_flags(args: argparse.Namespace, protocol: str) -> None:
 PROTOCOL_RESETS = 50  # trials per lane (per force) of the paper's protocol; a file's name says when it ran fewer
 
 
-def output_stem(args: argparse.Namespace, checkpoint: Path, seed: int, default_seed: int, resets: int,
-                stem: str = "evaluation") -> str:
+def output_stem(
+    args: argparse.Namespace, checkpoint: Path, seed: int, default_seed: int, resets: int, stem: str = "evaluation"
+) -> str:
     """The name (without .json / .md) of an evaluation's files: `stem` plus whatever sets its trials apart from the
     protocol's run of a release's model.pt (see the module docstring)."""
     if checkpoint.stem != "model":
@@ -200,7 +223,8 @@ def check_not_replacing(out: Path, stem: str, checkpoint: Path, overrides: list[
     if differs:
         raise EvaluationWouldReplaceError(
             f"{path} holds another evaluation ({', '.join(differs)}) and is kept: pass --out <another folder> to "
-            f"write this one beside it, or remove that file to replace it")
+            f"write this one beside it, or remove that file to replace it"
+        )
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -218,8 +242,9 @@ def main(argv: list[str] | None = None) -> dict:
         return sit_to_stand(args, train_cfg, seed)
 
 
-def output_place(args: argparse.Namespace, ckpt: Path, train_cfg, seed: int, resets: int,
-                 stem: str = "evaluation") -> tuple[Path, str]:
+def output_place(
+    args: argparse.Namespace, ckpt: Path, train_cfg, seed: int, resets: int, stem: str = "evaluation"
+) -> tuple[Path, str]:
     """The folder and the file name of the evaluation's files, checked before any work."""
     out = Path(args.out) if args.out else ckpt.parent / "evaluation"
     stem = output_stem(args, ckpt, seed, int(train_cfg.seed), resets, stem)
@@ -265,9 +290,11 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     files.update(json=str(js), markdown=str(md))
     print(result.markdown(name))
     w = result.meta["wall_time_s"]
-    print(f"[evaluate] {result.meta['protocol']['num_trials']} trials x {result.meta['steps_run']} steps on "
-          f"{result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout {w['rollout']:.1f} s, "
-          f"total {w['total']:.1f} s")
+    print(
+        f"[evaluate] {result.meta['protocol']['num_trials']} trials x {result.meta['steps_run']} steps on "
+        f"{result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout {w['rollout']:.1f} s, "
+        f"total {w['total']:.1f} s"
+    )
     return _written(js, md, files)
 
 
@@ -279,15 +306,26 @@ def sweep_pushes(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[evaluate] checkpoint: {ckpt}")
     out, stem = output_place(args, ckpt, train_cfg, seed, resets, "evaluation_push")
-    result = push_sweep(ckpt, task=args.task, forces=forces, resets=resets, seconds=args.seconds,
-                        backend=args.backend, device=args.device, seed=seed, overrides=args.overrides,
-                        progress=False if args.no_progress else None)
+    result = push_sweep(
+        ckpt,
+        task=args.task,
+        forces=forces,
+        resets=resets,
+        seconds=args.seconds,
+        backend=args.backend,
+        device=args.device,
+        seed=seed,
+        overrides=args.overrides,
+        progress=False if args.no_progress else None,
+    )
     js, md = write_report(result.to_json(), result.markdown(), out, stem)
     print(result.markdown())
     p, w = result.meta["protocol"], result.meta["wall_time_s"]
-    print(f"[evaluate] {p['num_trials']} trials ({len(forces)} forces x {resets}) x {result.meta['steps_run']} "
-          f"steps on {result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout "
-          f"{w['rollout']:.1f} s, total {w['total']:.1f} s")
+    print(
+        f"[evaluate] {p['num_trials']} trials ({len(forces)} forces x {resets}) x {result.meta['steps_run']} "
+        f"steps on {result.meta['device']} ({args.backend}, {result.meta['env_step']} step): rollout "
+        f"{w['rollout']:.1f} s, total {w['total']:.1f} s"
+    )
     return _written(js, md, {"json": str(js), "markdown": str(md)})
 
 

@@ -32,14 +32,16 @@ def output_path(out: Path | None, force: bool) -> Path:
     shipped = library.default_library_path()
     path = shipped if out is None else out
     if path.resolve() == shipped.resolve() and path.exists() and not force:
-        raise UserError(f"{path} is the shipped pose library: pass --force to replace it, or --out PATH to write "
-                        "another file")
+        raise UserError(
+            f"{path} is the shipped pose library: pass --force to replace it, or --out PATH to write another file"
+        )
     if path.is_dir():
         raise UserError(f"--out {path} is a folder: give a file name, e.g. {path / 'poses.npz'}")
     nearest = next(folder for folder in path.absolute().parents if folder.exists())
     if not nearest.is_dir():
-        raise UserError(f"cannot write the pose library to {path}: {nearest} is a file, not a folder; "
-                        "pick another --out")
+        raise UserError(
+            f"cannot write the pose library to {path}: {nearest} is a file, not a folder; pick another --out"
+        )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path.parent):
@@ -61,14 +63,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--poses-per-lane", type=int, default=generator.DEFAULT_POSES_PER_LANE)
     p.add_argument("--seed", type=int, default=generator.DEFAULT_SEED)
-    p.add_argument("--seat-jitter", type=float, default=generator.SEAT_JITTER,
-                   help="+- seat-height jitter per pose (m)")
-    p.add_argument("--out", type=Path, default=None,
-                   help=f"output file (default: the shipped library, {library.default_library_path()})")
+    p.add_argument(
+        "--seat-jitter", type=float, default=generator.SEAT_JITTER, help="+- seat-height jitter per pose (m)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"output file (default: the shipped library, {library.default_library_path()})",
+    )
     p.add_argument("--force", action="store_true", help="replace the shipped library")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores of the dev machine)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless stdout is a "
-                   "terminal)")
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bar (there is none unless stdout is a terminal)"
+    )
     args = p.parse_args(argv)
     with exit_on_user_error():
         out = output_path(args.out, args.force)

@@ -42,12 +42,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g = p.add_argument_group("play")
     g.add_argument("--seconds", type=float, default=8.0, help="rollout length (s)")
     g.add_argument("--lane", type=int, default=None, help="g1_sts: chair lane of env 0 (default: random)")
-    g.add_argument("--push_force", type=float, default=None,
-                   help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)")
+    g.add_argument(
+        "--push_force",
+        type=float,
+        default=None,
+        help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)",
+    )
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
-    g.add_argument("--out", type=str, default=None,
-                   help="folder for video and exports (default: <run>/exported/<checkpoint>, e.g. "
-                        "<run>/exported/model_500; logs/play/<task>_shipped_policy for the shipped policy)")
+    g.add_argument(
+        "--out",
+        type=str,
+        default=None,
+        help="folder for video and exports (default: <run>/exported/<checkpoint>, e.g. "
+        "<run>/exported/model_500; logs/play/<task>_shipped_policy for the shipped policy)",
+    )
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
@@ -66,10 +74,15 @@ def check_task_flags(args: argparse.Namespace, task_class: type) -> None:
     takes = getattr(task_class, "evaluation_options", ())
     for flag, option in TASK_FLAGS.items():
         if getattr(args, flag) is not None and option not in takes:
-            users = [t for t in task_registry.task_names
-                     if option in getattr(task_registry.get_task_class(t), "evaluation_options", ())]
-            raise UnsupportedEvaluationOption(f"--{flag} does not apply to --task={args.task} (it applies to: "
-                                              f"{', '.join(users) or 'no registered task'})")
+            users = [
+                t
+                for t in task_registry.task_names
+                if option in getattr(task_registry.get_task_class(t), "evaluation_options", ())
+            ]
+            raise UnsupportedEvaluationOption(
+                f"--{flag} does not apply to --task={args.task} (it applies to: "
+                f"{', '.join(users) or 'no registered task'})"
+            )
 
 
 def check_lane(args: argparse.Namespace, env_cfg) -> None:
@@ -80,8 +93,9 @@ def check_lane(args: argparse.Namespace, env_cfg) -> None:
     apply_overrides(env_cfg, None, args.overrides)
     lanes = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
     if not 0 <= args.lane < lanes:
-        raise UnsupportedEvaluationOption(f"--lane must be a chair lane of the pose library, 0..{lanes - 1}, got "
-                                          f"{args.lane}")
+        raise UnsupportedEvaluationOption(
+            f"--lane must be a chair lane of the pose library, 0..{lanes - 1}, got {args.lane}"
+        )
 
 
 def evaluation_options(args: argparse.Namespace, env) -> dict:
@@ -156,8 +170,9 @@ def play(args: argparse.Namespace) -> dict:
             if bool(dones[0]):
                 break
     label, seat = env.evaluation_label(0), env.video_seat(0)
-    print(f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m "
-          f"over {len(head) * env.dt:.2f} s")
+    print(
+        f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m over {len(head) * env.dt:.2f} s"
+    )
     result = {"checkpoint": str(ckpt), "exported": [str(p) for p in exported], "head_height": head}
     if not args.no_video:
         from sts_gym.utils.render import RolloutRenderer, write_video

@@ -41,8 +41,12 @@ def paper_beta(run: int) -> tuple[list[float], list[float]]:
 def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--curves", action="append", required=True, metavar="NAME=CSV", help="a run's curves (repeatable)")
-    p.add_argument("--env_steps_per_iteration", type=int, default=24 * 4096,
-                   help="num_steps_per_env x num_envs of the runs (default 24 x 4096)")
+    p.add_argument(
+        "--env_steps_per_iteration",
+        type=int,
+        default=24 * 4096,
+        help="num_steps_per_env x num_envs of the runs (default 24 x 4096)",
+    )
     p.add_argument("--out", default="curriculum.png")
     args = p.parse_args(argv)
     runs = []
@@ -67,8 +71,14 @@ def main(argv: list[str] | None = None) -> Path:
         for ax, tag in zip(axes, ("Curriculum/f_max", "Curriculum/beta_max", "Curriculum/top_level_fraction")):
             it, v = read_curve(path, tag)
             ax.plot([i * scale for i in it], v, label=name)
-    for ax, title in zip(axes, ("assist F_max (N, mean over envs)", "action bound beta_max (mean over envs)",
-                                "envs at the final level (F = 0, beta = 0.6)")):
+    for ax, title in zip(
+        axes,
+        (
+            "assist F_max (N, mean over envs)",
+            "action bound beta_max (mean over envs)",
+            "envs at the final level (F = 0, beta = 0.6)",
+        ),
+    ):
         ax.set_title(title)
         ax.set_xlabel("env steps (millions)")
         ax.grid(alpha=0.3)

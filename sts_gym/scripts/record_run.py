@@ -21,11 +21,17 @@ from sts_gym.eval.reproducibility import RecordError, add_entry, run_entry
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(prog="record_run.py", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="record_run.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("run", type=Path, help="the run folder (env_cfg.json, train_cfg.json, model_<it>.pt)")
-    p.add_argument("--evaluations", type=Path, nargs="+", required=True,
-                   help="evaluation*.json of the final checkpoint on fresh draws of the protocol")
+    p.add_argument(
+        "--evaluations",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="evaluation*.json of the final checkpoint on fresh draws of the protocol",
+    )
     p.add_argument("--c-evaluation", type=Path, default=None, help="its evaluation_mujoco.json on one of those draws")
     p.add_argument("--card", required=True, help="the GPU it trained on, as nvidia-smi names it")
     p.add_argument("--commit", required=True, help="the git commit it trained at")
@@ -35,8 +41,14 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.wall_minutes > 0:
         p.error(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
     try:
-        entry = run_entry(args.run, args.evaluations, card=args.card, commit=args.commit,
-                          wall_minutes=args.wall_minutes, c_evaluation=args.c_evaluation)
+        entry = run_entry(
+            args.run,
+            args.evaluations,
+            card=args.card,
+            commit=args.commit,
+            wall_minutes=args.wall_minutes,
+            c_evaluation=args.c_evaluation,
+        )
     except RecordError as e:
         p.error(str(e))
     add_entry(args.record, entry)

@@ -35,9 +35,17 @@ from sts_gym.utils.overrides import parse_override
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT
 
 TRAIN_SCRIPT = Path(__file__).resolve().parent / "train.py"
-FINAL_TAGS = ("Curriculum/level_mean", "Curriculum/top_level_fraction", "Curriculum/gate_success_rate",
-              "Curriculum/f_max", "Curriculum/beta_max", "Task/head_height", "Task/standing_fraction",
-              "Train/mean_reward", "Train/mean_episode_length")
+FINAL_TAGS = (
+    "Curriculum/level_mean",
+    "Curriculum/top_level_fraction",
+    "Curriculum/gate_success_rate",
+    "Curriculum/f_max",
+    "Curriculum/beta_max",
+    "Task/head_height",
+    "Task/standing_fraction",
+    "Train/mean_reward",
+    "Train/mean_episode_length",
+)
 
 
 def _split_top_level(text: str) -> list[str]:
@@ -70,10 +78,20 @@ def parse_variant(spec: str) -> tuple[str, list[str]]:
     return name, overrides
 
 
-def launch(name: str, overrides: list[str], args: argparse.Namespace, out_dir: Path, run_name: str,
-           extra: list[str]) -> tuple[subprocess.Popen, Path]:
-    cmd = [sys.executable, str(TRAIN_SCRIPT), "--task", args.task, "--headless", "--run_name", run_name,
-           "--logdir", args.logdir]
+def launch(
+    name: str, overrides: list[str], args: argparse.Namespace, out_dir: Path, run_name: str, extra: list[str]
+) -> tuple[subprocess.Popen, Path]:
+    cmd = [
+        sys.executable,
+        str(TRAIN_SCRIPT),
+        "--task",
+        args.task,
+        "--headless",
+        "--run_name",
+        run_name,
+        "--logdir",
+        args.logdir,
+    ]
     if args.num_envs:
         cmd += ["--num_envs", str(args.num_envs)]
     if args.max_iterations:
@@ -135,13 +153,17 @@ def markdown(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         cells = [r.get(c) for c in cols]
-        lines.append("| " + " | ".join("" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
-                                       for v in cells) + " |")
+        lines.append(
+            "| "
+            + " | ".join("" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)) for v in cells)
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
-def run_group(specs: list[tuple[str, list[str]]], args: argparse.Namespace, out_dir: Path, extra: list[str],
-              tag: str) -> list[dict]:
+def run_group(
+    specs: list[tuple[str, list[str]]], args: argparse.Namespace, out_dir: Path, extra: list[str], tag: str
+) -> list[dict]:
     """Start every spec at once, wait for all, summarise each."""
     procs = []
     for name, overrides in specs:
@@ -155,8 +177,11 @@ def run_group(specs: list[tuple[str, list[str]]], args: argparse.Namespace, out_
             code = p.wait()
             if code != 0:
                 print(f"[side_by_side] {name} exited with {code}; see {log}")
-            rows.append(summarise(name, run_dir_of(args.logdir, args.experiment, run_name), out_dir, code,
-                                  args.warmup_iterations))
+            rows.append(
+                summarise(
+                    name, run_dir_of(args.logdir, args.experiment, run_name), out_dir, code, args.warmup_iterations
+                )
+            )
     except KeyboardInterrupt:
         for _, _, p, _ in procs:
             if p.poll() is None:
@@ -167,21 +192,30 @@ def run_group(specs: list[tuple[str, list[str]]], args: argparse.Namespace, out_
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
     own = argv[: argv.index("--")] if "--" in argv else argv
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="g1_sts")
     parser.add_argument("--experiment", default=None, help="experiment folder (default: the task's experiment_name)")
     parser.add_argument("--variant", action="append", default=[], help="NAME or NAME:KEY=VALUE[,KEY=VALUE...]")
-    parser.add_argument("--concurrency", type=int, nargs="+", default=None,
-                        help="measure K concurrent copies of the default config, for each K given")
+    parser.add_argument(
+        "--concurrency",
+        type=int,
+        nargs="+",
+        default=None,
+        help="measure K concurrent copies of the default config, for each K given",
+    )
     parser.add_argument("--num_envs", type=int, default=4096)
     parser.add_argument("--max_iterations", type=int, default=None)
     parser.add_argument("--device", default=None)
     parser.add_argument("--warmup_iterations", type=int, default=5, help="iterations left out of the median")
     parser.add_argument("--logdir", default=DEFAULT_LOG_ROOT)
-    parser.add_argument("--resume_from", type=Path, default=None,
-                        help="start every variant from this checkpoint (e.g. resources/policies/g1_sts/model.pt)")
+    parser.add_argument(
+        "--resume_from",
+        type=Path,
+        default=None,
+        help="start every variant from this checkpoint (e.g. resources/policies/g1_sts/model.pt)",
+    )
     args = parser.parse_args(own)
     if not args.variant and not args.concurrency:
         parser.error("give --variant (one or more) or --concurrency K [K ...]")
@@ -209,8 +243,12 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(out_dir)
             parser.error(str(e))
         extra = ["--resume", "--load_run", str(init.resolve()), *extra]
-    report: dict = {"task": args.task, "num_envs": args.num_envs, "extra_train_args": extra,
-                    "resume_from": None if args.resume_from is None else str(args.resume_from)}
+    report: dict = {
+        "task": args.task,
+        "num_envs": args.num_envs,
+        "extra_train_args": extra,
+        "resume_from": None if args.resume_from is None else str(args.resume_from),
+    }
     t0 = time.perf_counter()
     if specs:
         report["variants"] = run_group(specs, args, out_dir, extra, f"sbs{stamp[-8:].replace('-', '')}")

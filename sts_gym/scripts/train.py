@@ -34,11 +34,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_training_args(p)
     args = p.parse_args(argv)
     if not args.resume and (args.load_run is not None or args.checkpoint is not None):
-        p.error("--load_run/--checkpoint pick the checkpoint to resume from: add --resume "
-                "(without it training starts from scratch)")
+        p.error(
+            "--load_run/--checkpoint pick the checkpoint to resume from: add --resume "
+            "(without it training starts from scratch)"
+        )
     if args.action_std_max is not None and not args.resume:
-        p.error("--action_std_max caps a resumed policy's action std: add --resume (a new policy starts at the "
-                "config's train.actor.distribution_cfg.init_std)")
+        p.error(
+            "--action_std_max caps a resumed policy's action std: add --resume (a new policy starts at the "
+            "config's train.actor.distribution_cfg.init_std)"
+        )
     return args
 
 
@@ -59,9 +63,11 @@ def check_before_training(args: argparse.Namespace, env_cfg: Any, train_cfg: Any
         saved = ((read_checkpoint(path, "cpu").get("infos") or {}).get(ENV_STATE_KEY) or {}).get("curriculum") or {}
         mode = getattr(getattr(env_cfg, "curriculum", None), "mode", None)
         if saved.get("mode") not in (None, mode):
-            raise UserError(f"--resume: {path} was trained with curriculum.mode {saved['mode']!r}, this config's is "
-                            f"{mode!r}, and a run keeps its mode: resume with --set curriculum.mode='{saved['mode']}', "
-                            "or train the other mode from scratch (without --resume)")
+            raise UserError(
+                f"--resume: {path} was trained with curriculum.mode {saved['mode']!r}, this config's is "
+                f"{mode!r}, and a run keeps its mode: resume with --set curriculum.mode='{saved['mode']}', "
+                "or train the other mode from scratch (without --resume)"
+            )
 
 
 def train(args: argparse.Namespace) -> Any:
@@ -75,8 +81,10 @@ def train(args: argparse.Namespace) -> Any:
     runner, train_cfg = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg)
     if getattr(args, "action_std_max", None) is not None:
         before = runner.cap_action_std(args.action_std_max)
-        print(f"[sts_gym] action std capped at {args.action_std_max:g}: {sum(b > args.action_std_max for b in before)}"
-              f" of {len(before)} joints were above it (max {max(before):.3f})")
+        print(
+            f"[sts_gym] action std capped at {args.action_std_max:g}: {sum(b > args.action_std_max for b in before)}"
+            f" of {len(before)} joints were above it (max {max(before):.3f})"
+        )
     runner.learn(num_learning_iterations=train_cfg.runner.max_iterations, init_at_random_ep_len=True)
     return runner
 

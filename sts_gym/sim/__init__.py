@@ -19,6 +19,18 @@ from sts_gym.sim.interface import SimOptions, SimState, Simulator
 from sts_gym.sim.overflow import ContactBufferOverflow, Overflow
 
 __all__ = [
-    "BACKENDS", "ContactBufferOverflow", "Overflow", "SimOptions", "SimState", "Simulator", "body_id", "check_backend",
-    "geom_id", "joint_dof_adr", "joint_qpos_adr", "make_sim", "sensor_slice", "site_id",
+    "BACKENDS",
+    "ContactBufferOverflow",
+    "Overflow",
+    "SimOptions",
+    "SimState",
+    "Simulator",
+    "body_id",
+    "check_backend",
+    "geom_id",
+    "joint_dof_adr",
+    "joint_qpos_adr",
+    "make_sim",
+    "sensor_slice",
+    "site_id",
 ]

@@ -25,8 +25,10 @@ class SimBase(SimState):
     supports_step_capture: bool = False  # whether `join_capture` works (MuJoCo Warp on CUDA)
 
     def join_capture(self) -> AbstractContextManager[None]:
-        raise RuntimeError(f"the {self.backend_name} backend on {self.torch_device} cannot join a CUDA graph capture "
-                           "(MuJoCo Warp on CUDA can): set cfg.sim.capture_env_step = False")
+        raise RuntimeError(
+            f"the {self.backend_name} backend on {self.torch_device} cannot join a CUDA graph capture "
+            "(MuJoCo Warp on CUDA can): set cfg.sim.capture_env_step = False"
+        )
 
     def overflow_bits_seen(self) -> Overflow:
         raise NotImplementedError
@@ -82,5 +84,6 @@ class SimBase(SimState):
         usage = self.buffer_usage()
         bits = Overflow(usage["overflow_bits"])
         if bits:
-            raise overflow_error(self.backend_name, bits, usage, self.nworld, self.opt.nconmax, self.opt.njmax,
-                                 self.overflow_advice)
+            raise overflow_error(
+                self.backend_name, bits, usage, self.nworld, self.opt.nconmax, self.opt.njmax, self.overflow_advice
+            )

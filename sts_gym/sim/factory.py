@@ -21,8 +21,9 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-def make_sim(backend: str, model: mujoco.MjModel, num_envs: int, device: str,
-             options: SimOptions | None = None) -> Simulator:
+def make_sim(
+    backend: str, model: mujoco.MjModel, num_envs: int, device: str, options: SimOptions | None = None
+) -> Simulator:
     """`num_envs` worlds of `model` on `device` (a torch device string) in the named backend (see BACKENDS)."""
     if check_backend(backend) == "warp":
         from sts_gym.sim.warp import BatchedSim

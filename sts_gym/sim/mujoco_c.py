@@ -33,7 +33,15 @@ from sts_gym.sim.overflow import Overflow
 _STATE_FIELDS = ("qpos", "qvel", "ctrl", "qacc", "qacc_warmstart", "qfrc_applied", "xfrc_applied", "time")
 # Fields computed by the simulator; read back after every call.
 _DERIVED_FIELDS = (
-    "xpos", "xquat", "xipos", "site_xpos", "site_xmat", "geom_xpos", "subtree_com", "cvel", "sensordata",
+    "xpos",
+    "xquat",
+    "xipos",
+    "site_xpos",
+    "site_xmat",
+    "geom_xpos",
+    "subtree_com",
+    "cvel",
+    "sensordata",
     "actuator_force",
 )
 # MuJoCo's arena warnings -> `Overflow` (the contact pool mirror running full is CONTACT_POOL, set in _publish).
@@ -50,8 +58,14 @@ class MujocoCSim(SimBase):
     # The C solver has no fixed constraint buffer (njmax is only reported): its arena holds contacts and rows.
     overflow_advice = "Raise cfg.sim.nconmax (the contact pool) or the model's <size memory> (MuJoCo's arena)"
 
-    def __init__(self, mjm: mujoco.MjModel, nworld: int, device: str, options: SimOptions | None = None,
-                 num_threads: int | None = None):
+    def __init__(
+        self,
+        mjm: mujoco.MjModel,
+        nworld: int,
+        device: str,
+        options: SimOptions | None = None,
+        num_threads: int | None = None,
+    ):
         if nworld < 1:
             raise ValueError(f"nworld must be >= 1, got {nworld}")
         dev = torch.device(device)
@@ -197,7 +211,7 @@ class MujocoCSim(SimBase):
             world[:n] = np.repeat(np.arange(self.nworld), self._ncon)[:n]
         if total > self.naconmax:
             # The C physics is unaffected (MuJoCo's arena holds them); only the pool mirror drops contacts.
-            self._pool_full[world[n - 1]:] = True
+            self._pool_full[world[n - 1] :] = True
         overflow = h["overflow"] | np.where(self._pool_full, int(Overflow.CONTACT_POOL), 0)
         self.contact_geom.copy_(torch.from_numpy(geom).to(dev, torch.int32))
         self.contact_dist.copy_(torch.from_numpy(dist).to(dev, torch.float32))

@@ -44,8 +44,9 @@ class ContactBufferOverflow(RuntimeError):
     """The contact or constraint buffers were too small for the scene; the message says what to raise."""
 
 
-def overflow_error(backend: str, bits: Overflow, usage: dict[str, int], nworld: int, nconmax: int, njmax: int,
-                   advice: str) -> ContactBufferOverflow:
+def overflow_error(
+    backend: str, bits: Overflow, usage: dict[str, int], nworld: int, nconmax: int, njmax: int, advice: str
+) -> ContactBufferOverflow:
     """The error for `bits` (not NONE), with the peak usage (`buffer_usage()`) and what to raise."""
     what = "; ".join(f"{flag.name}: {text}" for flag, text in _CONSEQUENCES.items() if flag & bits)
     per_world = usage["max_contacts_total"] / nworld

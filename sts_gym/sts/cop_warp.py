@@ -162,8 +162,9 @@ def support_hull_centroid_warp(
     """
     n, k, two = points_xy.shape
     if two != 2 or tuple(in_contact.shape) != (n, k):
-        raise ValueError(f"expected points (N, K, 2) and in_contact (N, K), got {tuple(points_xy.shape)}, "
-                         f"{tuple(in_contact.shape)}")
+        raise ValueError(
+            f"expected points (N, K, 2) and in_contact (N, K), got {tuple(points_xy.shape)}, {tuple(in_contact.shape)}"
+        )
     dev = points_xy.device
     if in_contact.device != dev or fallback_xy.device != dev:
         raise ValueError("points_xy, in_contact and fallback_xy must be on the same device")

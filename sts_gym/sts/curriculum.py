@@ -79,8 +79,9 @@ def _public_attrs(obj: Any) -> dict[str, Any]:
     return {n: getattr(obj, n) for n in dir(obj) if not n.startswith("_")}
 
 
-def num_levels_for(f_max_init: float, f_max_step: float, f_max_min: float, beta_init: float, beta_step: float,
-                   beta_min: float) -> int:
+def num_levels_for(
+    f_max_init: float, f_max_step: float, f_max_min: float, beta_init: float, beta_step: float, beta_min: float
+) -> int:
     """Levels from the initial state to the one where both F and beta sit on their floors."""
     steps_f = math.ceil((f_max_init - f_max_min) / f_max_step - 1e-9) if f_max_step > 0 else 0
     steps_b = math.ceil((beta_init - beta_min) / beta_step - 1e-9) if beta_step > 0 else 0
@@ -130,8 +131,9 @@ class AssistCurriculum:
         self.fall_back_successes = math.floor(self.fall_back_fraction * self.window + 1e-9)
 
         dev = self.device
-        n_levels = num_levels_for(*(float(p[k]) for k in
-                                    ("f_max_init", "f_max_step", "f_max_min", "beta_init", "beta_step", "beta_min")))
+        n_levels = num_levels_for(
+            *(float(p[k]) for k in ("f_max_init", "f_max_step", "f_max_min", "beta_init", "beta_step", "beta_min"))
+        )
         k = torch.arange(n_levels, dtype=torch.float32)
         self.f_of_level = (p["f_max_init"] - k * p["f_max_step"]).clamp_min(p["f_max_min"]).to(dev)
         self.beta_of_level = (p["beta_init"] - k * p["beta_step"]).clamp_min(p["beta_min"]).to(dev)
@@ -172,8 +174,9 @@ class AssistCurriculum:
         rows = torch.zeros(len(self.lane_table), self.num_lanes, dtype=torch.bool)
         for r, (_, lanes) in enumerate(self.lane_table):
             if not lanes or min(lanes) < 0 or max(lanes) >= self.num_lanes:
-                raise ValueError(f"lane_table row {r} has invalid lanes {lanes} (the pose library has "
-                                 f"{self.num_lanes} lanes)")
+                raise ValueError(
+                    f"lane_table row {r} has invalid lanes {lanes} (the pose library has {self.num_lanes} lanes)"
+                )
             rows[r, list(lanes)] = True
         if not self.schedule:
             return torch.ones(len(f_of_level), self.num_lanes, dtype=torch.bool)
@@ -356,8 +359,10 @@ class AssistCurriculum:
         self.eval_beta_override = None
         counts = torch.as_tensor(d["level_counts"], dtype=torch.long)
         if counts.numel() != self.num_levels:
-            raise ValueError(f"the checkpoint's curriculum has {counts.numel()} levels, this config {self.num_levels}: "
-                             "resume with the curriculum config it was trained with")
+            raise ValueError(
+                f"the checkpoint's curriculum has {counts.numel()} levels, this config {self.num_levels}: "
+                "resume with the curriculum config it was trained with"
+            )
         if d.get("mode", self.mode) != self.mode:
             raise ValueError(f"the checkpoint's curriculum mode is {d['mode']!r}, this config's {self.mode!r}")
         # Spread this run's envs over the saved levels in proportion (exact when num_envs is unchanged).
@@ -397,7 +402,8 @@ class AssistCurriculum:
             f"{float(own[0]):g} -> {float(own.min()):g}: it is evaluated at beta_max {self.eval_beta_override:g}, "
             f"the bound it was trained to, but training on from it follows this config; to go on as it was trained, "
             f"pass the curriculum settings it was trained with (e.g. --set curriculum.beta_min={float(saved.min()):g})",
-            stacklevel=2)
+            stacklevel=2,
+        )
 
     def _load_scalar_state(self, d: Mapping[str, Any]) -> None:
         """A checkpoint of the earlier single-gate curriculum (one F_max and beta_max): every env at the nearest

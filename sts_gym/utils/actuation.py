@@ -12,8 +12,9 @@ import mujoco
 import numpy as np
 
 
-def action_scales(action_scale: Sequence[float], by_joint: Mapping[str, float],
-                  joint_names: Sequence[str]) -> list[float]:
+def action_scales(
+    action_scale: Sequence[float], by_joint: Mapping[str, float], joint_names: Sequence[str]
+) -> list[float]:
     """(nu,) `action_scale` with `by_joint`'s entries ({joint name: rad per unit action}) in place of those joints'.
 
     Raises ValueError naming an unknown joint (and the known ones) or a scale that is not a positive number."""
@@ -26,8 +27,9 @@ def action_scales(action_scale: Sequence[float], by_joint: Mapping[str, float],
     out = [float(v) for v in action_scale]
     for joint, value in by_joint.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise ValueError(f"gives {joint} {value!r}: an action scale must be a positive number "
-                             "(rad per unit action)")
+            raise ValueError(
+                f"gives {joint} {value!r}: an action scale must be a positive number (rad per unit action)"
+            )
         out[names.index(joint)] = float(value)
     return out
 
@@ -37,8 +39,9 @@ def steady_authority(kp: np.ndarray, action_scale: np.ndarray, beta: float) -> n
     return np.asarray(kp, dtype=float) * np.asarray(action_scale, dtype=float) * float(beta)
 
 
-def holding_torques(mjm: mujoco.MjModel, qpos_refs: np.ndarray, hold_s: float = 1.0, stiff_kp: float = 2000.0,
-                    stiff_kv: float = 100.0) -> np.ndarray:
+def holding_torques(
+    mjm: mujoco.MjModel, qpos_refs: np.ndarray, hold_s: float = 1.0, stiff_kp: float = 2000.0, stiff_kv: float = 100.0
+) -> np.ndarray:
     """(n_refs, nu) the median |actuator torque| over the last half of `hold_s` seconds of holding each pose.
 
     Each reference (a full qpos, free base included) is held by stiff position servos aimed at it, in MuJoCo's

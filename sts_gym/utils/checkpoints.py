@@ -64,9 +64,11 @@ def _disk_full_error(path: str, error: OSError) -> DiskFullError:
         free = f"{shutil.disk_usage(folder).free / 2**20:.0f} MiB free there"
     except OSError:
         free = "free space unknown"
-    full = DiskFullError(f"cannot write {path}: {error.strerror} ({free}); the file it would replace is kept as it "
-                         "was: free some space and run again (a training goes on from its last checkpoint with "
-                         "--resume)")
+    full = DiskFullError(
+        f"cannot write {path}: {error.strerror} ({free}); the file it would replace is kept as it "
+        "was: free some space and run again (a training goes on from its last checkpoint with "
+        "--resume)"
+    )
     full.errno = error.errno
     return full
 
@@ -196,13 +198,15 @@ def load_checkpoint_file(path: str | os.PathLike, map_location: str | None = Non
     try:
         loaded = torch.load(path, map_location=map_location, weights_only=False)
     except MemoryError:
-        raise CheckpointUnreadableError(f"checkpoint {path} ({size} bytes) could not be loaded: out of memory; free "
-                                        "some and run again") from None
+        raise CheckpointUnreadableError(
+            f"checkpoint {path} ({size} bytes) could not be loaded: out of memory; free some and run again"
+        ) from None
     except OSError as e:
         if e.errno not in _NOT_DAMAGE:  # a truncated zip can fail as EINVAL, say
             raise _corrupt(path, size) from None
-        raise CheckpointUnreadableError(f"checkpoint {path} cannot be read here: {e.strerror or e} (the file may be "
-                                        "whole: fix that and run again)") from None
+        raise CheckpointUnreadableError(
+            f"checkpoint {path} cannot be read here: {e.strerror or e} (the file may be whole: fix that and run again)"
+        ) from None
     except Exception:  # torch.load fails in many ways (zip, pickle, EOF) on a damaged file; all mean the same here
         raise _corrupt(path, size) from None
     if not isinstance(loaded, dict) or NETWORK_KEYS[0] not in loaded:

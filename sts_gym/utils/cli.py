@@ -58,33 +58,43 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--experiment_name", type=str, default=None, help="Experiment folder name (overrides config).")
     g.add_argument("--run_name", type=str, default=None, help="Suffix of the run folder name (overrides config).")
     g.add_argument(
-        "--load_run", type=str, default=None,
+        "--load_run",
+        type=str,
+        default=None,
         help="Run to load on resume/play: folder name, absolute path, or -1 = latest (overrides config).",
     )
     g.add_argument(
-        "--checkpoint", type=_checkpoint_int, default=None,
+        "--checkpoint",
+        type=_checkpoint_int,
+        default=None,
         help="Checkpoint iteration to load, -1 = latest (overrides config).",
     )
     g.add_argument("--headless", action="store_true", default=False, help="Run without a viewer.")
     g.add_argument("--num_envs", type=_positive_int, default=None, help="Number of parallel envs (overrides config).")
     g.add_argument("--seed", type=_seed_int, default=None, help="Random seed, -1 = random (overrides config).")
+    g.add_argument("--max_iterations", type=_positive_int, default=None, help="Training iterations (overrides config).")
     g.add_argument(
-        "--max_iterations", type=_positive_int, default=None, help="Training iterations (overrides config)."
-    )
-    g.add_argument(
-        "--device", type=_device_str, default=None,
+        "--device",
+        type=_device_str,
+        default=None,
         help="'cpu', 'cuda' or 'cuda:N'; default: cuda:0 if available, else cpu.",
     )
     g.add_argument(
-        "--distributed", action="store_true", default=False,
+        "--distributed",
+        action="store_true",
+        default=False,
         help="Multi-GPU training; launch with torchrun --nproc_per_node=N.",
     )
     g.add_argument("--ablation", type=str, default=None, help="Name of an ablation variant to apply.")
     g.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="Override one config value, e.g. --set control.joint_frictionloss=0 --set curriculum.mode='global' "
-             "(env config) or --set train.algorithm.entropy_coef=0.01 (train config); repeatable. Values are Python "
-             "literals (numbers, None, True, lists, quoted strings); anything else is taken as a string.",
+        "(env config) or --set train.algorithm.entropy_coef=0.01 (train config); repeatable. Values are Python "
+        "literals (numbers, None, True, lists, quoted strings); anything else is taken as a string.",
     )
     g.add_argument("--logdir", type=str, default=DEFAULT_LOG_ROOT, help="Root folder for experiment logs.")
     return parser
@@ -95,18 +105,25 @@ def add_training_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     it."""
     g = parser.add_argument_group("training")
     g.add_argument(
-        "--max_minutes", type=_positive_float, default=None,
+        "--max_minutes",
+        type=_positive_float,
+        default=None,
         help="Wall-clock limit of the training loop: after an iteration, stop (saving a checkpoint) if the next "
-             "one would end past it. Counted from the first iteration.",
+        "one would end past it. Counted from the first iteration.",
     )
     g.add_argument(
-        "--save_interval", type=_positive_int, default=None,
+        "--save_interval",
+        type=_positive_int,
+        default=None,
         help="Save a checkpoint every N iterations (overrides config).",
     )
     g.add_argument(
-        "--action_std_max", type=_positive_float, default=None, metavar="STD",
+        "--action_std_max",
+        type=_positive_float,
+        default=None,
+        metavar="STD",
         help="With --resume: lower the loaded policy's action std to at most STD per joint before training on "
-             "(a checkpoint whose std grew under an entropy bonus; with no bonus PPO brings it down slowly).",
+        "(a checkpoint whose std grew under an entropy bonus; with no bonus PPO brings it down slowly).",
     )
     return parser
 
@@ -131,4 +148,3 @@ def get_args(argv: list[str] | None = None, description: str = "sts_gym") -> arg
     parser = argparse.ArgumentParser(description=description)
     add_common_args(parser)
     return parser.parse_args(argv)
-

@@ -24,7 +24,13 @@ from sts_gym.utils.errors import UserError
 from sts_gym.utils.seeding import MAX_SEED
 
 _RUNNER_ARG_FIELDS = (
-    "max_iterations", "experiment_name", "run_name", "load_run", "checkpoint", "save_interval", "max_minutes",
+    "max_iterations",
+    "experiment_name",
+    "run_name",
+    "load_run",
+    "checkpoint",
+    "save_interval",
+    "max_minutes",
 )
 TRAIN_OVERRIDE_SECTION = "train"  # --set train.<path>=... addresses the train config
 
@@ -66,10 +72,27 @@ def _get(node: Any, name: str) -> Any:
 
 # ---------------------------------------------------------------------------------------------- value checks
 _NONE = type(None)
-_TYPE_NAMES = {"int": int, "float": float, "str": str, "bool": bool, "list": list, "tuple": tuple, "dict": dict,
-               "None": _NONE, "NoneType": _NONE}
-_TAKES = {bool: "True or False", int: "an integer", float: "a number", str: "a quoted string", list: "a list",
-          tuple: "a tuple", dict: "a dict", _NONE: "None"}
+_TYPE_NAMES = {
+    "int": int,
+    "float": float,
+    "str": str,
+    "bool": bool,
+    "list": list,
+    "tuple": tuple,
+    "dict": dict,
+    "None": _NONE,
+    "NoneType": _NONE,
+}
+_TAKES = {
+    bool: "True or False",
+    int: "an integer",
+    float: "a number",
+    str: "a quoted string",
+    list: "a list",
+    tuple: "a tuple",
+    dict: "a dict",
+    _NONE: "None",
+}
 
 
 def _kinds_of_annotation(annotation: Any) -> tuple[type, ...] | None:
@@ -150,8 +173,9 @@ FIELD_RULES: dict[str, FieldRule] = {
     "sim.nconmax": FieldRule(_positive, "an integer >= 1"),
     "sim.njmax": FieldRule(_positive, "an integer >= 1"),
     "sim.backend": FieldRule(_choices(_backends), "one of the simulator backends (warp, mujoco)"),
-    "sim.train_backend_cpu": FieldRule(_choices(_backends), "None or one of the simulator backends (warp, mujoco)",
-                                       kinds=(str, _NONE)),
+    "sim.train_backend_cpu": FieldRule(
+        _choices(_backends), "None or one of the simulator backends (warp, mujoco)", kinds=(str, _NONE)
+    ),
     "curriculum.mode": FieldRule(_choices(_curriculum_modes), "one of the curriculum modes (per_env, global)"),
     "curriculum.final_condition_share": FieldRule(lambda v: 0 <= v <= 1, "a share in [0, 1] of the episodes"),
     "control.clip_actions": FieldRule(_positive, "a bound > 0"),
@@ -159,8 +183,9 @@ FIELD_RULES: dict[str, FieldRule] = {
     "train.runner.max_iterations": FieldRule(_positive, "an integer >= 1"),
     "train.runner.save_interval": FieldRule(_positive, "an integer >= 1 (iterations between checkpoints)"),
     "train.runner.num_steps_per_env": FieldRule(_positive, "an integer >= 1"),
-    "train.runner.load_run": FieldRule(lambda v: True, "a run folder name or an index (-1: the latest)",
-                                       kinds=(int, str)),
+    "train.runner.load_run": FieldRule(
+        lambda v: True, "a run folder name or an index (-1: the latest)", kinds=(int, str)
+    ),
     "train.algorithm.learning_rate": FieldRule(_positive, "a positive number"),
     "train.algorithm.num_learning_epochs": FieldRule(_positive, "an integer >= 1"),
     "train.algorithm.num_mini_batches": FieldRule(_positive, "an integer >= 1"),

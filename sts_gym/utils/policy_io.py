@@ -30,8 +30,13 @@ def resolve_checkpoint(args: argparse.Namespace, train_cfg) -> Path:
         checkpoint = shipped
     else:
         try:
-            checkpoint = Path(get_load_path(experiment_dir, args.load_run if args.load_run is not None else -1,
-                                            args.checkpoint if args.checkpoint is not None else -1))
+            checkpoint = Path(
+                get_load_path(
+                    experiment_dir,
+                    args.load_run if args.load_run is not None else -1,
+                    args.checkpoint if args.checkpoint is not None else -1,
+                )
+            )
         except CheckpointNotFoundError as e:
             where = "" if explicit else f" There is no shipped policy either ({shipped})."
             raise CheckpointNotFoundError(f"{e}{where}") from None

@@ -72,15 +72,20 @@ def require_offscreen_gl(instead: str) -> str:
     """
     backend = os.environ.get("MUJOCO_GL")
     if not backend:
-        raise GLBackendError(f"no offscreen OpenGL for rendering: neither libOSMesa nor libEGL loads; {INSTALL_HINT}; "
-                             f"or {instead}")
+        raise GLBackendError(
+            f"no offscreen OpenGL for rendering: neither libOSMesa nor libEGL loads; {INSTALL_HINT}; or {instead}"
+        )
     if backend in BACKEND_LIBRARIES and not backend_available(backend):
         needs = " and ".join(" or ".join(f"lib{name}" for name in group) for group in BACKEND_LIBRARIES[backend])
-        raise GLBackendError(f"MUJOCO_GL={backend} cannot render here: {needs} not found; {INSTALL_HINT} (or unset "
-                             f"MUJOCO_GL to let the scripts pick one that loads); or {instead}")
+        raise GLBackendError(
+            f"MUJOCO_GL={backend} cannot render here: {needs} not found; {INSTALL_HINT} (or unset "
+            f"MUJOCO_GL to let the scripts pick one that loads); or {instead}"
+        )
     if backend == "glfw" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise GLBackendError(f"MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset); set MUJOCO_GL to "
-                             f"egl or osmesa, or unset it; or {instead}")
+        raise GLBackendError(
+            f"MUJOCO_GL=glfw needs a display and there is none (DISPLAY is unset); set MUJOCO_GL to "
+            f"egl or osmesa, or unset it; or {instead}"
+        )
     return backend
 
 

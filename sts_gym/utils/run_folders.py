@@ -45,8 +45,9 @@ def require_writable_folder(folder: str | os.PathLike, flag: str) -> None:
         with tempfile.TemporaryFile(dir=nearest):
             pass
     except OSError as e:
-        raise OutputFolderError(f"cannot write to {folder}: {e.strerror or e} ({nearest}); pick another "
-                                f"{flag}") from None
+        raise OutputFolderError(
+            f"cannot write to {folder}: {e.strerror or e} ({nearest}); pick another {flag}"
+        ) from None
 
 
 def list_runs(root: str) -> list[str]:
@@ -150,9 +151,7 @@ def _run_to_search(root: str, load_run: str | int) -> str:
     if index == -1:
         with_ckpt = [r for r in runs if list_checkpoints(os.path.join(root, r))]
         if not with_ckpt:
-            raise CheckpointNotFoundError(
-                f"No run in {root!r} has a model_<it>.pt checkpoint (runs found: {runs})."
-            )
+            raise CheckpointNotFoundError(f"No run in {root!r} has a model_<it>.pt checkpoint (runs found: {runs}).")
         if with_ckpt[-1] != runs[-1]:
             print(f"[get_load_path] Latest run {runs[-1]!r} has no checkpoint; using {with_ckpt[-1]!r}.")
         return os.path.join(root, with_ckpt[-1])

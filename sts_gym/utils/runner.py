@@ -109,8 +109,9 @@ class StsRunner(OnPolicyRunner):
             except _StopTraining as stop:
                 path = self._save_final_checkpoint()
                 saved = f"saved {path}" if path else "no log folder, nothing saved"
-                print(f"[sts_gym] {stop}: stopped after iteration {self.current_learning_iteration}, {saved}",
-                      flush=True)
+                print(
+                    f"[sts_gym] {stop}: stopped after iteration {self.current_learning_iteration}, {saved}", flush=True
+                )
             finally:
                 del self.logger.log  # back to Logger.log
 
@@ -198,5 +199,6 @@ class StsRunner(OnPolicyRunner):
             sizes = {"observation": getattr(models[key], "obs_dim", None), "action": self.env.num_actions}
             mismatch = state_mismatch(loaded[key], expected[key], sizes)
             if mismatch is not None:
-                raise CheckpointError(f"checkpoint {path} does not fit the task: {key.removesuffix('_state_dict')} "
-                                      f"{mismatch}")
+                raise CheckpointError(
+                    f"checkpoint {path} does not fit the task: {key.removesuffix('_state_dict')} {mismatch}"
+                )

@@ -117,9 +117,11 @@ def _use_cpu_training_backend(env_cfg: Any, overrides: list[str]) -> None:
         return
     if any(parse_override(o)[0] == ["sim", "backend"] for o in overrides):
         return
-    print(f"[sts_gym] CPU device: training in sim.backend {wanted!r} (sim.train_backend_cpu) instead of "
-          f"{env_cfg.sim.backend!r}, several times faster on CPU threads; --set sim.backend='{env_cfg.sim.backend}' "
-          "keeps it.")
+    print(
+        f"[sts_gym] CPU device: training in sim.backend {wanted!r} (sim.train_backend_cpu) instead of "
+        f"{env_cfg.sim.backend!r}, several times faster on CPU threads; --set sim.backend='{env_cfg.sim.backend}' "
+        "keeps it."
+    )
     env_cfg.sim.backend = wanted
 
 
@@ -171,7 +173,10 @@ class TaskRegistry:
         return env_cfg, train_cfg
 
     def make_env(
-        self, name: str, args: argparse.Namespace | None = None, env_cfg: Any | None = None,
+        self,
+        name: str,
+        args: argparse.Namespace | None = None,
+        env_cfg: Any | None = None,
         training: bool = False,
     ) -> tuple[Any, Any]:
         """Create the task's env; returns ``(env, env_cfg)``.

@@ -33,8 +33,10 @@ def saved_env_cfg(checkpoint: Path) -> dict | None:
     try:
         saved = json.loads(path.read_text())
     except (OSError, ValueError) as e:
-        print(f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
-              file=sys.stderr)
+        print(
+            f"[warning] {path} cannot be read ({e}): not checking the rollout's robot against the training's",
+            file=sys.stderr,
+        )
         return None
     return saved if isinstance(saved, dict) else None
 
@@ -89,14 +91,20 @@ def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> li
     """Print a warning listing the differences (and the `--set` flags that match the training); returns them."""
     differences = trained_config_differences(checkpoint, env_cfg)
     if differences:
-        lines = [f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
-                 for d in differences]
+        lines = [
+            f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
+            for d in differences
+        ]
         flags = " ".join(_set_flag(d["key"], d["trained"]) for d in differences)
         if any(d["key"] == "control.action_scale" for d in differences) and env_cfg.control.action_scale_by_joint:
             flags += " " + _set_flag("control.action_scale_by_joint", {})  # the trained scales are the whole list
-        print(f"[{tool}] WARNING: {Path(checkpoint).parent / SAVED_ENV_CFG} says this policy was trained on another "
-              f"robot than the one it is about to run on:\n" + "\n".join(lines) +
-              f"\n[{tool}] to roll it out as trained, add: {flags}", file=sys.stderr)
+        print(
+            f"[{tool}] WARNING: {Path(checkpoint).parent / SAVED_ENV_CFG} says this policy was trained on another "
+            f"robot than the one it is about to run on:\n"
+            + "\n".join(lines)
+            + f"\n[{tool}] to roll it out as trained, add: {flags}",
+            file=sys.stderr,
+        )
     return differences
 
 
@@ -115,4 +123,3 @@ def _set_flag(key: str, value: Any) -> str:
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
-

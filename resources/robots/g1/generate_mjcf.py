@@ -25,6 +25,7 @@ DEFAULT_FIGURES = HERE.parents[2].parent / "shared" / "reference" / "g1_29dof_fi
 ROBOT_BITS = 'contype="2" conaffinity="3"'
 WORLD_BITS = 'contype="1" conaffinity="2"'
 
+
 # Collision shapes where links meet, fitted to the link meshes of the paper's released model (g1_smooth.xml and its
 # STL files: torso_link_rev_1_0, left_hip_yaw_link, left_shoulder_yaw_link, and left_rubber_hand, the hand the
 # released model draws; the right links are their mirror images), each list in place of the figures' primitive of
@@ -74,10 +75,12 @@ FITTED_COLLISION_GEOMS: dict[str, list[dict]] = {
 _PELVIS_HIP_WHY = (
     "The pelvis sphere and the hip capsule overlap by 2-24 mm in every configuration, around the hip-pitch motor "
     "between the two links (the hip-roll link is the pelvis's grandchild, which MuJoCo's parent-child filter leaves "
-    "colliding); the released meshes touch in 3-4% of random configurations and in no pose-library reference.")
+    "colliding); the released meshes touch in 3-4% of random configurations and in no pose-library reference."
+)
 _ELBOW_WRIST_WHY = (
     "The forearm and wrist capsules overlap by 22 mm in every configuration, across the wrist-roll link between "
-    "them (which has no collision shape); the released meshes never touch.")
+    "them (which has no collision shape); the released meshes never touch."
+)
 SELF_COLLISION_EXCLUDES = [
     *((("pelvis", f"{side}_hip_roll_link"), _PELVIS_HIP_WHY) for side in ("left", "right")),
     *(((f"{side}_elbow_link", f"{side}_wrist_pitch_link"), _ELBOW_WRIST_WHY) for side in ("left", "right")),
@@ -206,8 +209,10 @@ class G1Writer:
             fitted = fitted_geoms(g["name"])
             for f in fitted or []:
                 place = f'fromto="{_f(f["fromto"])}"' if "fromto" in f else f'pos="{_f(f["pos"])}"'
-                lines.append(f'{ind}  <geom name="{f["name"]}" class="col" type="{f["type"]}" size="{f["size"]:.9g}" '
-                             f'{place} rgba="{colour}"/>')
+                lines.append(
+                    f'{ind}  <geom name="{f["name"]}" class="col" type="{f["type"]}" size="{f["size"]:.9g}" '
+                    f'{place} rgba="{colour}"/>'
+                )
             if fitted is not None:
                 continue
             size = [s for s in g["size"] if s > 0]
@@ -289,7 +294,7 @@ class G1Writer:
                 f'    <default class="col"><geom {ROBOT_BITS} group="2"/></default>',
                 f'    <default class="foot"><geom {ROBOT_BITS} group="2" friction="1.0 0.02 0.01"/></default>',
                 '    <default class="visual"><geom contype="0" conaffinity="0" group="1" mass="0" density="0"/>'
-                '</default>',
+                "</default>",
                 '    <site group="4"/>',
                 "  </default>",
                 "  <worldbody>",

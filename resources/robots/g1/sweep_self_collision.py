@@ -71,13 +71,16 @@ def main(argv: list[str] | None = None) -> None:
             pairs = {(b1, b2) for b1, b2, _ in contacts}
             for b1, b2, dist in contacts:
                 deepest[b1, b2] = min(deepest.get((b1, b2), 0.0), dist)
-            real = ({(b1, b2) for b1, b2, _ in robot_contacts(released, d_released, q)}
-                    if released is not None else set())
+            real = (
+                {(b1, b2) for b1, b2, _ in robot_contacts(released, d_released, q)} if released is not None else set()
+            )
             for pair in pairs:
                 touching[pair] = touching.get(pair, 0) + 1
                 meshes_too[pair] = meshes_too.get(pair, 0) + (pair in real)
-        print(f"{label}: {len(rows)} configurations; body pairs whose shapes touch (share, deepest overlap"
-              f"{', share of those where the released meshes touch too' if released is not None else ''})")
+        print(
+            f"{label}: {len(rows)} configurations; body pairs whose shapes touch (share, deepest overlap"
+            f"{', share of those where the released meshes touch too' if released is not None else ''})"
+        )
         for pair in sorted(touching, key=lambda k: (-touching[k], k)):
             line = f"  {pair[0]:26s} {pair[1]:26s} {touching[pair] / len(rows):6.3f} {-deepest[pair] * 1e3:6.1f} mm"
             if released is not None:

@@ -49,9 +49,13 @@ class BaseTask(VecEnv):
         self.obs: TensorDict | None = None
         self.step_graph: StepGraph | None = None
         if getattr(cfg.sim, "capture_env_step", False) and self.sim.supports_step_capture:
-            self.step_graph = StepGraph(self.step_body, lambda: state_owners(self), self.sim.join_capture,
-                                        warmup=int(cfg.sim.capture_warmup_steps),
-                                        host_attributes=self.host_step_attributes)
+            self.step_graph = StepGraph(
+                self.step_body,
+                lambda: state_owners(self),
+                self.sim.join_capture,
+                warmup=int(cfg.sim.capture_warmup_steps),
+                host_attributes=self.host_step_attributes,
+            )
 
     # --------------------------------------------------------------------------------------------- the model
     def scene_path(self) -> Path:

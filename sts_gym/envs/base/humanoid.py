@@ -109,8 +109,9 @@ class Humanoid(BaseTask):
             match_joints(patterns, cfg.asset.joint_names, f"cfg.rewards.terms.{name}.params.joints")
         self.termination_functions = bind_termination_terms(self, cfg.termination)
         self.policy_terms = bind_observation_terms(self, cfg.observations.policy, "cfg.observations.policy")
-        self.critic_extra_terms = bind_observation_terms(self, cfg.observations.critic_extra,
-                                                         "cfg.observations.critic_extra", allow_empty=True)
+        self.critic_extra_terms = bind_observation_terms(
+            self, cfg.observations.critic_extra, "cfg.observations.critic_extra", allow_empty=True
+        )
         check_noise_scales(self, cfg.noise.scales)
         super().__init__(cfg, device, headless)
         self._init_indices()
@@ -131,11 +132,13 @@ class Humanoid(BaseTask):
             return self.scene_file_model
         sets = getattr(a, "foot_contact_sets", {}) or {}
         if choice not in sets:
-            raise TaskConfigError(f"cfg.asset.foot_contacts = {choice!r} names no foot contact set; known: "
-                                  f"{', '.join(['model', *sets])}")
+            raise TaskConfigError(
+                f"cfg.asset.foot_contacts = {choice!r} names no foot contact set; known: {', '.join(['model', *sets])}"
+            )
         try:
-            mjm, self.scene_file_model = load_with_foot_spheres(path, list(a.foot_bodies),
-                                                                FootSpheres.from_config(choice, sets[choice]))
+            mjm, self.scene_file_model = load_with_foot_spheres(
+                path, list(a.foot_bodies), FootSpheres.from_config(choice, sets[choice])
+            )
         except FootContactError as e:
             raise TaskConfigError(f"cfg.asset.foot_contacts = {choice!r}: {e}") from None
         return mjm
@@ -152,12 +155,15 @@ class Humanoid(BaseTask):
         mjm.actuator_biasprm[:, 1] = -kp
         mjm.actuator_biasprm[:, 2] = -kd
         dofs = mjm.jnt_dofadr[mjm.actuator_trnid[:, 0]]
-        for field, value in (("dof_armature", getattr(ctrl, "joint_armature", None)),
-                             ("dof_frictionloss", getattr(ctrl, "joint_frictionloss", None))):
+        for field, value in (
+            ("dof_armature", getattr(ctrl, "joint_armature", None)),
+            ("dof_frictionloss", getattr(ctrl, "joint_frictionloss", None)),
+        ):
             if value is not None:  # None keeps the model file's values
                 if not value >= 0:
                     raise ValueError(
-                        f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}")
+                        f"cfg.control.joint_{field.removeprefix('dof_')} must be >= 0 or None, got {value}"
+                    )
                 getattr(mjm, field)[dofs] = float(value)
         if getattr(ctrl, "joint_armature", None) is not None:
             # The compiler derived the constraint scaling (dof_invweight0, body_invweight0: the regularisation of
@@ -172,7 +178,8 @@ class Humanoid(BaseTask):
         names = list(a.joint_names)
         if len(names) != self.num_actions:
             raise ValueError(
-                f"cfg.asset.joint_names has {len(names)} joints, cfg.env.num_actions is {self.num_actions}")
+                f"cfg.asset.joint_names has {len(names)} joints, cfg.env.num_actions is {self.num_actions}"
+            )
         act_joints = [mjm.joint(int(mjm.actuator_trnid[i, 0])).name for i in range(mjm.nu)]
         if act_joints != names:
             raise ValueError("the model's actuators must drive cfg.asset.joint_names in the same order")
@@ -186,8 +193,10 @@ class Humanoid(BaseTask):
         margin = float(self.cfg.control.target_limit_margin)
         narrowest = float((self.q_high - self.q_low).min())
         if not 0.0 <= margin < narrowest / 2:
-            raise ValueError(f"cfg.control.target_limit_margin must be in [0, {narrowest / 2:.4f}) rad (half the "
-                             f"narrowest joint range), got {margin}")
+            raise ValueError(
+                f"cfg.control.target_limit_margin must be in [0, {narrowest / 2:.4f}) rad (half the "
+                f"narrowest joint range), got {margin}"
+            )
         self.target_low, self.target_high = self.q_low + margin, self.q_high - margin
         self.torque_limits = torch.as_tensor(mjm.actuator_forcerange[:, 1], dtype=torch.float32, device=dev)
         self.kp = torch.as_tensor(self.cfg.control.kp, dtype=torch.float32, device=dev)
@@ -238,8 +247,10 @@ class Humanoid(BaseTask):
         """
         unknown = sorted(set(task_options) - set(self.evaluation_options))
         if unknown:
-            raise UnsupportedEvaluationOption(f"{type(self).__name__} has no evaluation option {', '.join(unknown)} "
-                                              f"(it takes: {', '.join(self.evaluation_options) or 'none'})")
+            raise UnsupportedEvaluationOption(
+                f"{type(self).__name__} has no evaluation option {', '.join(unknown)} "
+                f"(it takes: {', '.join(self.evaluation_options) or 'none'})"
+            )
         self.evaluation = True
         self.cfg.noise.add_noise = False
 
@@ -506,8 +517,9 @@ class Humanoid(BaseTask):
         self.reward_stage = {k: b.spec.stage for k, b in active.items()}
         self._track_action_excess = "action_excess" in weights
         self._weight_vec = torch.tensor([weights[k] for k in self.reward_names], device=dev)
-        self._stage_idx = torch.tensor([self.reward_stages.index(self.reward_stage[k]) for k in self.reward_names],
-                                       dtype=torch.long, device=dev)
+        self._stage_idx = torch.tensor(
+            [self.reward_stages.index(self.reward_stage[k]) for k in self.reward_names], dtype=torch.long, device=dev
+        )
         self.stage_gates = torch.ones(n, len(self.reward_stages), device=dev)
         self.reward_scaler = (
             RunningReturnScaler(n, dev, rw.normalize_gamma, rw.normalize_clip) if rw.normalize else None
@@ -527,8 +539,10 @@ class Humanoid(BaseTask):
         if len(self.reward_stages) == 1:
             return None
         if self.stage_gates.shape != (self.num_envs, len(self.reward_stages)):
-            raise RuntimeError(f"{type(self).__name__}.stage_gates is {tuple(self.stage_gates.shape)}; it must be "
-                               f"(num_envs, {len(self.reward_stages)}), one column per stage of {self.reward_stages}")
+            raise RuntimeError(
+                f"{type(self).__name__}.stage_gates is {tuple(self.stage_gates.shape)}; it must be "
+                f"(num_envs, {len(self.reward_stages)}), one column per stage of {self.reward_stages}"
+            )
         return self.stage_gates[:, self._stage_idx]
 
     def compute_reward(self) -> None:
@@ -615,8 +629,11 @@ class Humanoid(BaseTask):
 
     def _joint_selecting_terms(self) -> list[tuple[str, str | Sequence[str]]]:
         """(term name, its `joints` parameter) of each reward term that selects joints by name."""
-        return [(name, term.spec.params["joints"]) for name, term in self.reward_bindings.items()
-                if "joints" in term.spec.params]
+        return [
+            (name, term.spec.params["joints"])
+            for name, term in self.reward_bindings.items()
+            if "joints" in term.spec.params
+        ]
 
     def joint_mask(self, patterns: str | Sequence[str]) -> torch.Tensor:
         """(num_actions,) 1.0 where the joint's name matches one of `patterns` in full, else 0.0; cached."""

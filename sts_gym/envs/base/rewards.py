@@ -71,7 +71,8 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
     if legacy:
         raise RewardTermError(
             f"cfg.rewards.{legacy[0]}: reward terms are now one RewardTerm(weight, stage=..., params={{...}}) each in "
-            "cfg.rewards.terms (sts_gym.envs.base.rewards); move the weights, stages and coefficients there")
+            "cfg.rewards.terms (sts_gym.envs.base.rewards); move the weights, stages and coefficients there"
+        )
     owner = type(env).__name__
     bound = {}
     for name, spec in reward_terms_of(rewards_cfg.terms).items():
@@ -80,8 +81,9 @@ def bind_reward_terms(env: Any, rewards_cfg: Any, stages: Sequence[str]) -> dict
             raise RewardTermError(f"{where} must be a RewardTerm(weight, stage=..., params={{...}}), got {spec!r}")
         function = term_method(env, "_reward_", name, where, "reward terms", RewardTermError)
         if spec.stage not in stages:
-            raise RewardTermError(f"{where}.stage {spec.stage!r} is not a stage of {owner}; its stages: "
-                                  f"{', '.join(stages)}")
+            raise RewardTermError(
+                f"{where}.stage {spec.stage!r} is not a stage of {owner}; its stages: {', '.join(stages)}"
+            )
         weight = spec.weight
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight):
             raise RewardTermError(f"{where}.weight must be a finite number, got {weight!r}")
@@ -101,8 +103,9 @@ def term_method(env: Any, prefix: str, name: str, where: str, what: str, error: 
     return function
 
 
-def check_params(where: str, method: str, function: Callable, params: Mapping[str, Any],
-                 error: type[Exception] = RewardTermError) -> None:
+def check_params(
+    where: str, method: str, function: Callable, params: Mapping[str, Any], error: type[Exception] = RewardTermError
+) -> None:
     """Raise `error` unless `function(**params)` names every parameter it gets and gets every one it needs."""
     signature = inspect.signature(function)
     named = [p for p in signature.parameters.values() if p.kind in _NAMED]
@@ -110,8 +113,10 @@ def check_params(where: str, method: str, function: Callable, params: Mapping[st
     unknown = [] if takes_any else [k for k in params if k not in {p.name for p in named}]
     missing = [p.name for p in named if p.default is inspect.Parameter.empty and p.name not in params]
     if unknown or missing:
-        problems = [f"unknown {', '.join(map(repr, unknown))}" if unknown else "",
-                    f"missing {', '.join(map(repr, missing))}" if missing else ""]
+        problems = [
+            f"unknown {', '.join(map(repr, unknown))}" if unknown else "",
+            f"missing {', '.join(map(repr, missing))}" if missing else "",
+        ]
         takes = ", ".join(p.name for p in named) + (", **kwargs" if takes_any else "")
         raise error(f"{where}.params: {' and '.join(p for p in problems if p)} for {method}({takes})")
 

@@ -47,8 +47,12 @@ class StateBinding:
         self.plain = self._plain_values()
 
     def _plain_values(self) -> list[tuple[int, str, Any]]:
-        return [(id(o), k, v) for o in self.owners for k, v in vars(o).items()
-                if isinstance(v, _PLAIN) and k not in self.host_attributes]
+        return [
+            (id(o), k, v)
+            for o in self.owners
+            for k, v in vars(o).items()
+            if isinstance(v, _PLAIN) and k not in self.host_attributes
+        ]
 
     def signature(self) -> tuple:
         """What a graph captured now depends on (`signature` of the owners)."""
@@ -70,11 +74,15 @@ class StateBinding:
                 continue
             if not isinstance(new, Tensor) or new.shape != old.shape or new.dtype != old.dtype:
                 got = f"{tuple(new.shape)} {new.dtype}" if isinstance(new, Tensor) else type(new).__name__
-                raise RuntimeError(f"{label} was {tuple(old.shape)} {old.dtype} before the step and {got} after it: "
-                                   "step state must keep its shape and dtype")
+                raise RuntimeError(
+                    f"{label} was {tuple(old.shape)} {old.dtype} before the step and {got} after it: "
+                    "step state must keep its shape and dtype"
+                )
             if id(old) in moves and moves[id(old)][1] is not new:
-                raise RuntimeError(f"{label} shared its tensor with {moves[id(old)][2]} before the step and holds "
-                                   "another one after it: bind a copy to one of them")
+                raise RuntimeError(
+                    f"{label} shared its tensor with {moves[id(old)][2]} before the step and holds "
+                    "another one after it: bind a copy to one of them"
+                )
             moves[id(old)] = (old, new, label)
             rebound.append(label)
         # A new value that is itself a recorded tensor is read before anything is copied into it.
@@ -107,7 +115,8 @@ class StateBinding:
                 raise HostStateChangedInCapture(
                     f"the env step body changed {type(owner).__name__}.{k} from {was!r} to {v!r}; in a CUDA graph it "
                     "would change once, at capture: move it to the host part of the step (BaseTask.step) or make it "
-                    "a device tensor")
+                    "a device tensor"
+                )
 
 
 def _token(value: Any) -> Any:
@@ -172,8 +181,15 @@ class StepGraph:
     error and steps eagerly from then on (`failure` says why); a body that changed host state is an error.
     """
 
-    def __init__(self, body: Callable[[Tensor], None], owners: Callable[[], list[Any]], join_capture: Callable,
-                 warmup: int = 3, host_attributes: Iterable[str] = (), max_captures: int = 50):
+    def __init__(
+        self,
+        body: Callable[[Tensor], None],
+        owners: Callable[[], list[Any]],
+        join_capture: Callable,
+        warmup: int = 3,
+        host_attributes: Iterable[str] = (),
+        max_captures: int = 50,
+    ):
         if warmup < 1:
             raise ValueError(f"warmup must be >= 1 eager step before capture (kernels compile there), got {warmup}")
         self.body, self.owners, self.join_capture, self.warmup = body, owners, join_capture, warmup
@@ -211,8 +227,10 @@ class StepGraph:
             self.body(actions)
             return
         if self.captures >= self.max_captures:
-            raise RuntimeError(f"the env step was captured {self.captures} times in {self.replays} replays: something "
-                               f"outside the step keeps changing its inputs (last: {self.last_change})")
+            raise RuntimeError(
+                f"the env step was captured {self.captures} times in {self.replays} replays: something "
+                f"outside the step keeps changing its inputs (last: {self.last_change})"
+            )
         if not self._capture(actions):
             self.body(actions)
             return
@@ -241,9 +259,12 @@ class StepGraph:
         except Exception as error:  # any failure to record: the eager step is still right
             binding.rebind()
             self.failure = f"{type(error).__name__}: {error}"
-            warnings.warn(f"capturing the env step as a CUDA graph failed ({self.failure}); every step runs eagerly "
-                          "from now on (set cfg.sim.capture_env_step = False to skip the attempt)", RuntimeWarning,
-                          stacklevel=3)
+            warnings.warn(
+                f"capturing the env step as a CUDA graph failed ({self.failure}); every step runs eagerly "
+                "from now on (set cfg.sim.capture_env_step = False to skip the attempt)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             return False
         binding.check_host_unchanged()
         self.graph, self.binding, self.signature = graph, binding, binding.signature()

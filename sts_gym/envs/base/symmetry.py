@@ -142,23 +142,31 @@ def joint_mirror(env: Any) -> MirrorTable:
         mirrored_axis = -_M @ axes[i]  # a rotation axis is an axial vector
         if index[i] is None:  # unpaired: on the sagittal plane, maps onto itself
             if abs(anchors[i][1]) > ANCHOR_TOL:
-                raise MirrorRuleError(f"joint {name!r} is in no cfg.asset.mirror_pairs pair but lies "
-                                      f"{anchors[i][1] * 1e3:.1f} mm off the sagittal plane")
+                raise MirrorRuleError(
+                    f"joint {name!r} is in no cfg.asset.mirror_pairs pair but lies "
+                    f"{anchors[i][1] * 1e3:.1f} mm off the sagittal plane"
+                )
             s = float(mirrored_axis @ axes[i])
             if abs(abs(s) - 1.0) > AXIS_TOL:
-                raise MirrorRuleError(f"joint {name!r} is in no cfg.asset.mirror_pairs pair and its axis "
-                                      f"{np.round(axes[i], 3).tolist()} is neither along y nor in the x-z plane")
+                raise MirrorRuleError(
+                    f"joint {name!r} is in no cfg.asset.mirror_pairs pair and its axis "
+                    f"{np.round(axes[i], 3).tolist()} is neither along y nor in the x-z plane"
+                )
             index[i], sign[i] = i, float(np.sign(s))
             continue
         k = int(index[i])
         gap = np.linalg.norm(_M @ anchors[i] - anchors[k])
         if gap > ANCHOR_TOL:
-            raise MirrorRuleError(f"joints {name!r} and {names[k]!r} are paired, but their anchors are "
-                                  f"{gap * 1e3:.1f} mm from mirror images of each other at qpos0")
+            raise MirrorRuleError(
+                f"joints {name!r} and {names[k]!r} are paired, but their anchors are "
+                f"{gap * 1e3:.1f} mm from mirror images of each other at qpos0"
+            )
         dot = float(mirrored_axis @ axes[k])
         if abs(dot - float(sign[i])) > AXIS_TOL:
-            raise MirrorRuleError(f"joints {name!r} and {names[k]!r} are paired with sign {sign[i]:+g}, but the "
-                                  f"model's mirrored axis gives {dot:+.3f}: fix the pair's sign")
+            raise MirrorRuleError(
+                f"joints {name!r} and {names[k]!r} are paired with sign {sign[i]:+g}, but the "
+                f"model's mirrored axis gives {dot:+.3f}: fix the pair's sign"
+            )
     return [int(i) for i in index], [float(s) for s in sign]
 
 
@@ -175,8 +183,10 @@ def site_mirror(env: Any, sites: Sequence[int], tol: float = SITE_TOL) -> list[i
         dist = np.linalg.norm(pos - _M @ pos[j], axis=1)
         k = int(dist.argmin())
         if dist[k] > tol:
-            raise MirrorRuleError(f"site {mjm.site(s).name!r}: no site of the list lies within {tol * 1e3:.1f} mm of "
-                                  f"its mirror image (nearest: {mjm.site(sites[k]).name!r}, {dist[k] * 1e3:.1f} mm)")
+            raise MirrorRuleError(
+                f"site {mjm.site(s).name!r}: no site of the list lies within {tol * 1e3:.1f} mm of "
+                f"its mirror image (nearest: {mjm.site(sites[k]).name!r}, {dist[k] * 1e3:.1f} mm)"
+            )
         perm.append(k)
     if sorted(perm) != list(range(len(sites))):
         raise MirrorRuleError(f"sites {[mjm.site(s).name for s in sites]} do not mirror one to one: {perm}")
@@ -199,22 +209,28 @@ class ObservationMirror:
                 if rule is None:
                     raise MirrorRuleError(
                         f"observation term {name!r} ({group}) has no mirror rule: add one to the task's rules "
-                        f"(sts_gym/envs/base/symmetry.py: keep, polar, axial, joints) before training with symmetry")
+                        f"(sts_gym/envs/base/symmetry.py: keep, polar, axial, joints) before training with symmetry"
+                    )
                 width = int(term().shape[1])
                 i, s = rule(env)
                 if len(i) != width or len(s) != width or sorted(i) != list(range(width)):
-                    raise MirrorRuleError(f"observation term {name!r}: its mirror rule gives {len(i)} entries "
-                                          f"{i}, the term has {width}")
+                    raise MirrorRuleError(
+                        f"observation term {name!r}: its mirror rule gives {len(i)} entries {i}, the term has {width}"
+                    )
                 index += [offset + k for k in i]
                 sign += list(s)
                 slices[name] = slice(offset, offset + width)
                 offset += width
             self.term_slices[group] = slices
-            self.tables[group] = (torch.tensor(index, dtype=torch.long, device=env.device),
-                                  torch.tensor(sign, dtype=torch.float32, device=env.device))
+            self.tables[group] = (
+                torch.tensor(index, dtype=torch.long, device=env.device),
+                torch.tensor(sign, dtype=torch.float32, device=env.device),
+            )
         i, s = joint_mirror(env)
-        self.tables["actions"] = (torch.tensor(i, dtype=torch.long, device=env.device),
-                                  torch.tensor(s, dtype=torch.float32, device=env.device))
+        self.tables["actions"] = (
+            torch.tensor(i, dtype=torch.long, device=env.device),
+            torch.tensor(s, dtype=torch.float32, device=env.device),
+        )
 
     def _apply(self, key: str, x: torch.Tensor) -> torch.Tensor:
         index, sign = self.tables[key]
@@ -227,8 +243,7 @@ class ObservationMirror:
         unknown = [k for k in obs.keys() if k not in self.tables or k == "actions"]
         if unknown:
             raise MirrorRuleError(f"observation groups {unknown} have no mirror table (known: policy, critic)")
-        return TensorDict({k: self._apply(k, v) for k, v in obs.items()}, batch_size=obs.batch_size,
-                          device=obs.device)
+        return TensorDict({k: self._apply(k, v) for k, v in obs.items()}, batch_size=obs.batch_size, device=obs.device)
 
     def actions(self, actions: torch.Tensor) -> torch.Tensor:
         """The mirror image of (..., num_actions) actions."""
@@ -247,12 +262,12 @@ def observation_mirror(env: Any, rules: Mapping[str, MirrorRule]) -> Observation
     return mirror
 
 
-def augment_with_mirror(env: Any, obs: TensorDict | None, actions: torch.Tensor | None,
-                        rules: Mapping[str, MirrorRule]) -> tuple[TensorDict | None, torch.Tensor | None]:
+def augment_with_mirror(
+    env: Any, obs: TensorDict | None, actions: torch.Tensor | None, rules: Mapping[str, MirrorRule]
+) -> tuple[TensorDict | None, torch.Tensor | None]:
     """rsl-rl's data augmentation contract: (obs followed by its mirror image, actions followed by theirs) along
     the batch, None where given None."""
     mirror = observation_mirror(env, rules)
     obs_aug = None if obs is None else torch.cat([obs, mirror.observations(obs)], dim=0)
     actions_aug = None if actions is None else torch.cat([actions, mirror.actions(actions)], dim=0)
     return obs_aug, actions_aug
-

@@ -63,7 +63,8 @@ def check_robot_fields(cfg: Any) -> None:
             raise TaskConfigError(
                 f"cfg.{section}.{name} is not set ({what}): HumanoidCfg names no robot; set it in the task config's "
                 f"`class {section}` from a robot description in sts_gym/robots/, e.g. with G1 from "
-                f"sts_gym/robots/g1.py: {mixin}`{name} = G1.{name}`")
+                f"sts_gym/robots/g1.py: {mixin}`{name} = G1.{name}`"
+            )
 
 
 def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable]:
@@ -73,11 +74,13 @@ def bind_termination_terms(env: Any, termination_cfg: Any) -> dict[str, Callable
         raise TaskConfigError(
             f"cfg.termination.{legacy[0]}: terminations are now one TerminationTerm(params={{...}}) each in "
             "cfg.termination.terms (com_height_below z, abs_roll_above angle, abs_pitch_above angle; "
-            "sts_gym.envs.base.terms)")
+            "sts_gym.envs.base.terms)"
+        )
     terms = getattr(termination_cfg, "terms", None)
     if terms is None:
-        raise TaskConfigError("cfg.termination.terms is not set: declare the task's terminations there "
-                              "(an empty class for none)")
+        raise TaskConfigError(
+            "cfg.termination.terms is not set: declare the task's terminations there (an empty class for none)"
+        )
     owner = type(env).__name__
     bound = {}
     for name, spec in reward_terms_of(terms).items():
@@ -98,8 +101,10 @@ def bind_observation_terms(env: Any, names: Any, where: str, allow_empty: bool =
     """`env._obs_<name>` for each name in `names`, in order; TaskConfigError for an unknown or repeated name (and
     for an empty list unless `allow_empty`)."""
     if callable(getattr(env, "proprioception", None)):  # the old fixed vector: an override would go unread
-        raise TaskConfigError(f"{type(env).__name__}.proprioception(): the policy observation is now {where}, the "
-                              "names of _obs_<name> methods (sts_gym.envs.base.terms)")
+        raise TaskConfigError(
+            f"{type(env).__name__}.proprioception(): the policy observation is now {where}, the "
+            "names of _obs_<name> methods (sts_gym.envs.base.terms)"
+        )
     if isinstance(names, str) or names is None or (not names and not allow_empty):
         kind = "a list" if allow_empty else "a non-empty list"
         raise TaskConfigError(f"{where} must be {kind} of the names of {type(env).__name__}'s _obs_<name> methods")
@@ -116,5 +121,7 @@ def check_noise_scales(env: Any, scales_cfg: Any) -> None:
     known = {k.removeprefix("_obs_") for k in dir(type(env)) if k.startswith("_obs_")}
     unknown = [k for k in reward_terms_of(scales_cfg) if k not in known]
     if unknown:
-        raise TaskConfigError(f"cfg.noise.scales.{unknown[0]}: {type(env).__name__} has no observation term "
-                              f"{unknown[0]!r}; its terms: {', '.join(sorted(known))}")
+        raise TaskConfigError(
+            f"cfg.noise.scales.{unknown[0]}: {type(env).__name__} has no observation term "
+            f"{unknown[0]!r}; its terms: {', '.join(sorted(known))}"
+        )

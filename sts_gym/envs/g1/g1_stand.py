@@ -28,8 +28,9 @@ class PushCurriculum:
 
     def __init__(self, num_envs: int, device: str, force_step: float, num_levels: int):
         if num_levels < 1 or not force_step >= 0:
-            raise ValueError(f"push curriculum: num_levels must be >= 1 and force_step >= 0, got {num_levels}, "
-                             f"{force_step}")
+            raise ValueError(
+                f"push curriculum: num_levels must be >= 1 and force_step >= 0, got {num_levels}, {force_step}"
+            )
         self.force_step, self.num_levels = float(force_step), int(num_levels)
         self.level = torch.zeros(num_envs, dtype=torch.long, device=device)
 
@@ -69,13 +70,15 @@ class G1Stand(Humanoid):
 
     def _init_task(self) -> None:
         mjm, a, dev, n = self.mj_model, self.cfg.asset, self.device, self.num_envs
-        self.poses = PoseLibrary.load(Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)), self.scene_file_model,
-                                        device=dev)
+        self.poses = PoseLibrary.load(
+            Path(a.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)), self.scene_file_model, device=dev
+        )
         head = self.poses.head_height_standing
         self.ref_head_heights = torch.where(torch.isfinite(head), head, H_STAND)
         self.touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in a.foot_touch_sensors], device=dev)
-        self.touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in a.foot_touch_sensors],
-                                        device=dev)
+        self.touch_sites = torch.tensor(
+            [int(mjm.sensor_objid[mjm.sensor(s).id]) for s in a.foot_touch_sensors], device=dev
+        )
         self.foot_sites = torch.tensor([site_id(mjm, s) for s in a.foot_sites], device=dev)
         self.beta_max.fill_(self.cfg.control.beta_max)
         self.pose_idx = torch.zeros(n, dtype=torch.long, device=dev)
@@ -88,8 +91,9 @@ class G1Stand(Humanoid):
         self.push_duration = max(int(round(p.duration_s / self.dt)), 1)
         lo, hi = (int(round(t / self.dt)) for t in p.interval_s)
         if not self.push_duration < lo <= hi:
-            raise ValueError(f"cfg.push.interval_s {p.interval_s} must be ordered and longer than duration_s "
-                             f"{p.duration_s}")
+            raise ValueError(
+                f"cfg.push.interval_s {p.interval_s} must be ordered and longer than duration_s {p.duration_s}"
+            )
         self.push_interval = (lo, hi)
         self.push_curriculum = PushCurriculum(n, dev, p.force_step, p.num_levels)
         self.push_countdown = torch.zeros(n, dtype=torch.long, device=dev)  # control steps to the next push
@@ -111,16 +115,18 @@ class G1Stand(Humanoid):
         of forces cycled over the envs (env i gets push_force[i % len]; num_envs of them: one per env)."""
         force = torch.as_tensor(push_force, dtype=torch.float32, device=self.device)
         if force.dim() > 1 or force.numel() == 0:
-            raise ValueError(f"push_force must be a force or a 1-D sequence of forces (N), got shape "
-                             f"{tuple(force.shape)}")
+            raise ValueError(
+                f"push_force must be a force or a 1-D sequence of forces (N), got shape {tuple(force.shape)}"
+            )
         force = force.reshape(-1)
         bad = ~(torch.isfinite(force) & (force >= 0))
         if bool(bad.any()):
             shown = push_force if force.numel() == 1 else force[bad].tolist()
             raise ValueError(f"push_force must be a finite force >= 0 (N), got {shown}")
         if bool((force > 0).any()) and not self.cfg.push.enabled:
-            raise ValueError(f"push_force {force.max().item():g} N with cfg.push.enabled = False: enable pushes or "
-                             f"pass 0")
+            raise ValueError(
+                f"push_force {force.max().item():g} N with cfg.push.enabled = False: enable pushes or pass 0"
+            )
         super().set_evaluation_mode()
         self.eval_push_force = force[torch.arange(self.num_envs, device=self.device) % force.numel()]
 

@@ -48,8 +48,15 @@ class G1StandCfg(HumanoidCfg):
         # The policy gets the base's 96-D vector (no beta_max: it is fixed). The critic's extras: head and COM
         # height, COM velocity, the COM from the support centroid (x, y), the sole-corner forces (/100 N), the
         # push acting now (x, y, /100 N) and the env's push magnitude (/100 N).
-        critic_extra = ["head_height", "com_height", "com_vel", "com_support_offset", "foot_corner_force",
-                        "push_acting", "push_magnitude"]
+        critic_extra = [
+            "head_height",
+            "com_height",
+            "com_vel",
+            "com_support_offset",
+            "foot_corner_force",
+            "push_acting",
+            "push_magnitude",
+        ]
 
     class push:
         """A horizontal force on the pelvis in a random direction, for `duration_s`, every `interval_s` (uniform);

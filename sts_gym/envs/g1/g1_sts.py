@@ -38,13 +38,16 @@ class G1Sts(Humanoid):
         self.seat_half_height = float(mjm.geom_size[self.seat_geom, 2])
         self.seat_xy = torch.as_tensor(mjm.geom_pos[self.seat_geom, :2], dtype=torch.float32, device=dev)
         self.foot_touch_idx = torch.tensor([sensor_slice(mjm, s).start for s in a.foot_touch_sensors], device=dev)
-        self.foot_touch_sites = torch.tensor([int(mjm.sensor_objid[mjm.sensor(s).id]) for s in a.foot_touch_sensors],
-                                             device=dev)
+        self.foot_touch_sites = torch.tensor(
+            [int(mjm.sensor_objid[mjm.sensor(s).id]) for s in a.foot_touch_sensors], device=dev
+        )
         self.pelvis_touch_site = int(mjm.sensor_objid[mjm.sensor(a.pelvis_touch_sensor).id])
         self.seat_sensor = sensor_slice(mjm, a.seat_contact_sensor)
         if self.seat_sensor.stop - self.seat_sensor.start != 7:
-            raise ValueError(f"sensor {a.seat_contact_sensor!r} must be a contact sensor with data=\"found force pos\""
-                             ' and reduce="netforce" (7 values)')
+            raise ValueError(
+                f'sensor {a.seat_contact_sensor!r} must be a contact sensor with data="found force pos"'
+                ' and reduce="netforce" (7 values)'
+            )
         self.foot_sites = torch.tensor([site_id(mjm, s) for s in a.foot_sites], device=dev)
         self._init_brace_pairs()
         self._init_mirror()
@@ -187,11 +190,11 @@ class G1Sts(Humanoid):
         if self.assist_ramp_steps is None:
             return
         t = self.episode_length_buf
-        self.first_standing_step = torch.where(standing & (self.first_standing_step > t), t,
-                                               self.first_standing_step)
+        self.first_standing_step = torch.where(standing & (self.first_standing_step > t), t, self.first_standing_step)
         elapsed = (t - self.first_standing_step).clamp_min(0).float()  # 0 before the env first stood
-        self.assist_scale = torch.where(self.first_standing_step <= t,
-                                        (1.0 - elapsed / self.assist_ramp_steps).clamp(0.0, 1.0), 1.0)
+        self.assist_scale = torch.where(
+            self.first_standing_step <= t, (1.0 - elapsed / self.assist_ramp_steps).clamp(0.0, 1.0), 1.0
+        )
 
     def compute_derived(self, contacts: bool = True) -> None:
         super().compute_derived(contacts)
@@ -331,8 +334,9 @@ class G1Sts(Humanoid):
     def _reward_ankle_flat(self, k: float) -> torch.Tensor:
         return torch.exp(-k * self.foot_tilt)
 
-    def _reward_smoothness(self, action_rate: float, action_acc: float, joint_speed: float,
-                           power: float) -> torch.Tensor:
+    def _reward_smoothness(
+        self, action_rate: float, action_acc: float, joint_speed: float, power: float
+    ) -> torch.Tensor:
         rate = torch.linalg.vector_norm(self.actions - self.last_actions, dim=1)
         acc = torch.linalg.vector_norm(self.actions - 2 * self.last_actions + self.last_last_actions, dim=1)
         speed = torch.linalg.vector_norm(self.dof_vel, dim=1)

@@ -59,8 +59,16 @@ class G1StsCfg(HumanoidCfg):
         policy = ["gravity", "gyro", "acc", "dof_pos", "dof_vel", "actions", "beta_max"]
         # The critic's extras (G1Sts's _obs_ terms): head height, rise fraction, COP and support-hull centroid from
         # the feet's midpoint (x, y), the touch sensors (/100 N), COM velocity, seat height, assist force (/100 N).
-        critic_extra = ["head_height", "rise_fraction", "cop_offset", "hull_offset", "touch_force", "com_vel",
-                        "seat_height", "assist_force"]
+        critic_extra = [
+            "head_height",
+            "rise_fraction",
+            "cop_offset",
+            "hull_offset",
+            "touch_force",
+            "com_vel",
+            "seat_height",
+            "assist_force",
+        ]
 
     class rise:
         """Rise fraction rho = (h_head - h0) / max(h_stand - h0, eps) and its stage boundaries."""
@@ -140,8 +148,9 @@ class G1StsCfg(HumanoidCfg):
             symmetry = RewardTerm(1.0, params={"k": 5.0})
             ankle_flat = RewardTerm(1.0, params={"k": 10.0})
             survival = RewardTerm(1.0, stage="risen")  # the paper's is common; seated, it paid the policy to stay down
-            smoothness = RewardTerm(1.0, params={"action_rate": 0.1, "action_acc": 0.1, "joint_speed": 1.0e-3,
-                                                 "power": 2.5e-4})
+            smoothness = RewardTerm(
+                1.0, params={"action_rate": 0.1, "action_acc": 0.1, "joint_speed": 1.0e-3, "power": 2.5e-4}
+            )
             anti_brace = RewardTerm(-1.0)
             # Not the paper's; off. A price on joints past their range shrunk by `margin` (rad), for S_q. `joints`:
             # a regular expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*".
@@ -170,8 +179,9 @@ class G1StsCfg(HumanoidCfg):
             pose = RewardTerm(4.0, stage="standing", params={"k": 10.0})
             # Not the paper's; off. `pose` over the matched joints alone (here the arms), with a k small enough to
             # keep a slope where `pose`'s k 10 is flat (arms tens of rad^2 from the reference).
-            joint_pose = RewardTerm(0.0, stage="standing",
-                                    params={"k": 0.05, "joints": [".*_shoulder_.*", ".*_elbow_.*", ".*_wrist_.*"]})
+            joint_pose = RewardTerm(
+                0.0, stage="standing", params={"k": 0.05, "joints": [".*_shoulder_.*", ".*_elbow_.*", ".*_wrist_.*"]}
+            )
             pitch_damp = RewardTerm(1.0, stage="standing", params={"k": 5.0})
             com_velocity = RewardTerm(1.0, stage="standing", params={"k": 5.0})
 

@@ -44,8 +44,9 @@ G1_STS_MIRROR_RULES: dict[str, MirrorRule] = {
 }
 
 
-def mirror_g1_sts(env: Any, obs: TensorDict | None = None,
-                  actions: torch.Tensor | None = None) -> tuple[TensorDict | None, torch.Tensor | None]:
+def mirror_g1_sts(
+    env: Any, obs: TensorDict | None = None, actions: torch.Tensor | None = None
+) -> tuple[TensorDict | None, torch.Tensor | None]:
     """rsl-rl's `data_augmentation_func` for g1_sts: obs and actions, each followed by its left-right mirror image
     along the batch (None where given None)."""
     return augment_with_mirror(env, obs, actions, G1_STS_MIRROR_RULES)

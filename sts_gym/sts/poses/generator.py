@@ -53,8 +53,15 @@ from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.progress import progress_bar
 
-__all__ = ["DEFAULT_POSES_PER_LANE", "DEFAULT_SEED", "SEAT_JITTER", "check_seat_heights", "default_lane_heights",
-           "generate", "save_library"]
+__all__ = [
+    "DEFAULT_POSES_PER_LANE",
+    "DEFAULT_SEED",
+    "SEAT_JITTER",
+    "check_seat_heights",
+    "default_lane_heights",
+    "generate",
+    "save_library",
+]
 
 SEAT_JITTER = 0.004  # +-4 mm seat-height jitter inside a lane (lanes are >= 10 mm apart: bands never overlap)
 DEFAULT_POSES_PER_LANE = 3658  # 8 x 3658 = 29,264 >= the paper's 29,260
@@ -337,4 +344,3 @@ def save_library(lib: dict[str, Any], path: str | Path) -> Path:
     with atomic_write(path) as f:
         np.savez_compressed(f, meta=np.array(json.dumps(lib["meta"])), **arrays)
     return path
-

@@ -148,8 +148,10 @@ def _lane_heights_problem(lane_heights: Any) -> str | None:
         return f"meta lane_heights {lane_heights} are not all finite numbers"
     out = _outside(np.asarray(lane_heights, dtype=np.float64), _PLAUSIBLE_SEAT)
     if out.size:
-        return (f"meta lane_heights {[lane_heights[i] for i in out]} lie outside the plausible seat tops "
-                f"{FEASIBLE_SEAT_RANGE[0]:.2f}-{FEASIBLE_SEAT_RANGE[1]:.2f} m")
+        return (
+            f"meta lane_heights {[lane_heights[i] for i in out]} lie outside the plausible seat tops "
+            f"{FEASIBLE_SEAT_RANGE[0]:.2f}-{FEASIBLE_SEAT_RANGE[1]:.2f} m"
+        )
     return None
 
 
@@ -170,8 +172,10 @@ def _arrays_problem(arrays: dict[str, np.ndarray], num_lanes: int, nq: int) -> s
     if not np.issubdtype(lane.dtype, np.integer):
         return f"lane has dtype {lane.dtype}, expected integer lane ids"
     if lane.min() < 0 or lane.max() >= num_lanes:
-        return (f"lane ids span {lane.min()}..{lane.max()}, outside 0..{num_lanes - 1} (meta lane_heights has "
-                f"{num_lanes} lanes)")
+        return (
+            f"lane ids span {lane.min()}..{lane.max()}, outside 0..{num_lanes - 1} (meta lane_heights has "
+            f"{num_lanes} lanes)"
+        )
     empty = np.flatnonzero(np.bincount(lane, minlength=num_lanes) == 0)
     if empty.size:
         return f"lanes {empty.tolist()} have no poses"
@@ -180,14 +184,19 @@ def _arrays_problem(arrays: dict[str, np.ndarray], num_lanes: int, nq: int) -> s
             bad = np.flatnonzero(~np.isfinite(arrays[name]).reshape(num_poses, -1).all(axis=1))
             if bad.size:
                 return f"{name} holds NaN/inf in {bad.size} of {num_poses} poses (the first: pose {bad[0]})"
-    plausible = {"seat_height": _PLAUSIBLE_SEAT, "head_height_seated": _PLAUSIBLE_HEAD,
-                 "head_height_standing": _PLAUSIBLE_HEAD}
+    plausible = {
+        "seat_height": _PLAUSIBLE_SEAT,
+        "head_height_seated": _PLAUSIBLE_HEAD,
+        "head_height_standing": _PLAUSIBLE_HEAD,
+    }
     for name, (lo, hi) in plausible.items():
         if name in arrays:
             out = _outside(arrays[name], (lo, hi))
             if out.size:
-                return (f"{name} {arrays[name][out[0]]:.3f} m of pose {out[0]} ({out.size} poses in all) lies "
-                        f"outside the plausible {max(lo, 0.0):.2f}-{hi:.2f} m")
+                return (
+                    f"{name} {arrays[name][out[0]]:.3f} m of pose {out[0]} ({out.size} poses in all) lies "
+                    f"outside the plausible {max(lo, 0.0):.2f}-{hi:.2f} m"
+                )
     return None
 
 
@@ -201,22 +210,29 @@ def _rows_problem(arrays: dict[str, np.ndarray], mjm: mujoco.MjModel) -> str | N
     joint's quaternion must be a unit one and the free joint's height plausible; in a sample of rows, the stored
     head heights must be what forward kinematics of the row gives."""
     free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
-    quats = [(mjm.joint(j).name, int(mjm.jnt_qposadr[j]) + (3 if mjm.jnt_type[j] == free else 0))
-             for j in range(mjm.njnt) if mjm.jnt_type[j] in (free, ball)]
+    quats = [
+        (mjm.joint(j).name, int(mjm.jnt_qposadr[j]) + (3 if mjm.jnt_type[j] == free else 0))
+        for j in range(mjm.njnt)
+        if mjm.jnt_type[j] in (free, ball)
+    ]
     roots = [int(mjm.jnt_qposadr[j]) + 2 for j in range(mjm.njnt) if mjm.jnt_type[j] == free]
     for name in ("seated_qpos", "standing_qpos"):
         q = np.asarray(arrays[name], dtype=np.float64)
         for joint, adr in quats:
-            norm = np.linalg.norm(q[:, adr:adr + 4], axis=1)
+            norm = np.linalg.norm(q[:, adr : adr + 4], axis=1)
             bad = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_TOLERANCE)
             if bad.size:
-                return (f"{name} holds a quaternion of norm {norm[bad[0]]:.3f} (joint {joint!r}) in pose {bad[0]} "
-                        f"({bad.size} poses in all), not a unit one")
+                return (
+                    f"{name} holds a quaternion of norm {norm[bad[0]]:.3f} (joint {joint!r}) in pose {bad[0]} "
+                    f"({bad.size} poses in all), not a unit one"
+                )
         for adr in roots:
             out = _outside(q[:, adr], _PLAUSIBLE_HEAD)
             if out.size:
-                return (f"{name} puts the robot's root {q[out[0], adr]:.3f} m up in pose {out[0]} ({out.size} poses "
-                        f"in all), outside the plausible {_PLAUSIBLE_HEAD[0]:.2f}-{_PLAUSIBLE_HEAD[1]:.2f} m")
+                return (
+                    f"{name} puts the robot's root {q[out[0], adr]:.3f} m up in pose {out[0]} ({out.size} poses "
+                    f"in all), outside the plausible {_PLAUSIBLE_HEAD[0]:.2f}-{_PLAUSIBLE_HEAD[1]:.2f} m"
+                )
     head = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_SITE, "head")
     if head < 0:
         return None
@@ -230,8 +246,10 @@ def _rows_problem(arrays: dict[str, np.ndarray], mjm: mujoco.MjModel) -> str | N
             mujoco.mj_kinematics(mjm, d)
             fk = float(d.site_xpos[head, 2])
             if abs(fk - float(arrays[stored][i])) > HEAD_TOLERANCE_M:
-                return (f"{stored} {float(arrays[stored][i]):.3f} m of pose {i} is not its row's: forward "
-                        f"kinematics of {name} puts the head {fk:.3f} m up")
+                return (
+                    f"{stored} {float(arrays[stored][i]):.3f} m of pose {i} is not its row's: forward "
+                    f"kinematics of {name} puts the head {fk:.3f} m up"
+                )
     return None
 
 
@@ -356,4 +374,3 @@ class PoseLibrary:
         u = torch.rand(lanes.shape, device=self.device, generator=generator)
         k = torch.minimum((u * counts).long(), counts - 1)
         return self.lane_offsets[lanes] + k
-

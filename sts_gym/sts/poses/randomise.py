@@ -15,8 +15,15 @@ import numpy as np
 
 from sts_gym.sts.poses.library import load_model
 
-__all__ = ["FOOT_DX", "SPHERE_X_DEEP", "SPHERE_X_FRONT", "SPHERE_X_MIN_WIDTH", "fit_lane0_seat_height",
-           "sample_arms", "sample_params"]
+__all__ = [
+    "FOOT_DX",
+    "SPHERE_X_DEEP",
+    "SPHERE_X_FRONT",
+    "SPHERE_X_MIN_WIDTH",
+    "fit_lane0_seat_height",
+    "sample_arms",
+    "sample_params",
+]
 
 
 # ==============================================================================================================
@@ -126,4 +133,3 @@ def sample_arms(rng: np.random.Generator) -> np.ndarray:
     left = np.array([rng.uniform(lo, hi) for lo, hi in _ARM_RANGES])
     right = np.array([rng.uniform(lo, hi) for lo, hi in _ARM_RANGES]) * _ARM_MIRROR
     return np.concatenate([left, right])
-

@@ -120,8 +120,10 @@ class PoseWorker:
         # filters body pairs by bits compiled into body_contype / body_conaffinity, which editing geom_contype
         # after compiling does not change.
         if not robot_self_collides(m):
-            raise ValueError(f"{mjm_path or 'the G1 scene'}: the robot's geoms do not collide with each other, so the "
-                             "pose checks could not see self-collision; set the collision bits in the model file")
+            raise ValueError(
+                f"{mjm_path or 'the G1 scene'}: the robot's geoms do not collide with each other, so the "
+                "pose checks could not see self-collision; set the collision bits in the model file"
+            )
         self.ms, self.ds = m, mujoco.MjData(m)
 
         self.seat = m.geom("seat").id
@@ -134,12 +136,13 @@ class PoseWorker:
         body_of = m.geom_bodyid
         body_names = [m.body(i).name for i in range(m.nbody)]
         self.is_robot = body_of > 0
-        self.foot_geoms = [
-            {g for g in range(m.ngeom) if names[g].startswith(f"{s}_foot")} for s in ("left", "right")
-        ]
+        self.foot_geoms = [{g for g in range(m.ngeom) if names[g].startswith(f"{s}_foot")} for s in ("left", "right")]
         # Geoms allowed to touch the seat: pelvis sphere, hip and thigh capsules (sitting on them).
-        self.seat_ok = {g for g in range(m.ngeom) if names[g] == "pelvis_collision" or "hip_collision" in names[g]
-                        or "thigh_collision" in names[g]}
+        self.seat_ok = {
+            g
+            for g in range(m.ngeom)
+            if names[g] == "pelvis_collision" or "hip_collision" in names[g] or "thigh_collision" in names[g]
+        }
         arm_bodies = {i for i, n in enumerate(body_names) if any(k in n for k in ("shoulder", "elbow", "wrist"))}
         self.arm_geoms = {g for g in range(m.ngeom) if body_of[g] in arm_bodies}
         self.jnt_lo = m.jnt_range[1:, 0].copy()
@@ -367,8 +370,13 @@ class PoseWorker:
         the hip capsules within ``_HIP_PEN_CALIB`` of the seat surface.
         """
         base = dict(
-            seat=seat_nominal + jitter, sphere_y=0.0, pelvis_pitch=0.0, torso_pitch=0.0,
-            foot_dx=(0.5 * (FOOT_DX[0] + FOOT_DX[1]),) * 2, foot_y=(0.13, 0.13), foot_yaw=(0.0, 0.0),
+            seat=seat_nominal + jitter,
+            sphere_y=0.0,
+            pelvis_pitch=0.0,
+            torso_pitch=0.0,
+            foot_dx=(0.5 * (FOOT_DX[0] + FOOT_DX[1]),) * 2,
+            foot_y=(0.13, 0.13),
+            foot_yaw=(0.0, 0.0),
         )
 
         def pen(x: float) -> float:
@@ -389,4 +397,3 @@ class PoseWorker:
             return None
         upper = min(max(SPHERE_X_DEEP[1], lo + SPHERE_X_MIN_WIDTH), SPHERE_X_FRONT)
         return (float(lo), float(upper))
-
