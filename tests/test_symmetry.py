@@ -22,6 +22,7 @@ from sts_gym.envs.base.symmetry import (
 )
 from sts_gym.envs.g1.g1_sts_symmetry import G1_STS_MIRROR_RULES, mirror_g1_sts
 from sts_gym.robots.robot import MirrorPair
+from sts_gym.sim.mujoco_c import MujocoCSim
 from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
@@ -185,13 +186,20 @@ def worst_gaps(env, obs: TensorDict) -> dict[str, float]:
     return {name: float(gap[s].max()) for name, s in mirror.term_slices["critic"].items()}
 
 
+def mujoco_c_models(env) -> list:
+    """MuJoCo C's per-world models, which this test edits world by world: a field only that backend has."""
+    sim = env.sim
+    assert isinstance(sim, MujocoCSim), type(sim).__name__
+    return sim.models
+
+
 def symmetrise(env) -> dict:
     """Remove the two known asymmetries of the G1 model from the simulated worlds (MuJoCo C's per-world models):
     the IMU site goes onto the torso's centre line and each sole's touch zones are split on the foot's centre line
     (the file splits them 0.5 mm to the left). Returns what `restore` puts back."""
     saved = {}
     imu = env.imu_site
-    for m in env.sim.models:
+    for m in mujoco_c_models(env):
         saved.setdefault("imu", float(m.site_pos[imu, 1]))
         m.site_pos[imu, 1] = 0.0
         for sid in env.foot_touch_sites.tolist():
@@ -203,7 +211,7 @@ def symmetrise(env) -> dict:
 
 
 def restore(env, saved: dict) -> None:
-    for m in env.sim.models:
+    for m in mujoco_c_models(env):
         m.site_pos[env.imu_site, 1] = saved["imu"]
         for sid in env.foot_touch_sites.tolist():
             m.site_pos[sid, 1], m.site_size[sid, 1] = saved[sid]
