@@ -59,22 +59,30 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
         raise NotComparable(f"{path}: not a JSON file ({e})") from None
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         found = data.get("schema") if isinstance(data, dict) else type(data).__name__
-        raise NotComparable(f"{path}: not a sit-to-stand evaluation (schema {found!r}, expected {SCHEMA!r}); a push "
-                            f"sweep's evaluation_push.json has no chairs to pair")
+        raise NotComparable(
+            f"{path}: not a sit-to-stand evaluation (schema {found!r}, expected {SCHEMA!r}); a push "
+            f"sweep's evaluation_push.json has no chairs to pair"
+        )
     trials = data.get("trials")
     missing = [k for k in PAIRED_COLUMNS if k not in (trials or {})]
     if missing:
         raise NotComparable(f"{path}: its trials lack {', '.join(missing)}")
     # Only the columns the pairing reads become arrays (others, such as `unbalanced_parts`, are ragged lists);
     # t_stand is null in the trials that never stood.
-    data["trials"] = {k: np.array([np.nan if x is None else x for x in trials[k]], dtype=float) if k == "t_stand_s"
-                      else np.asarray(trials[k]) for k in PAIRED_COLUMNS}
+    data["trials"] = {
+        k: np.array([np.nan if x is None else x for x in trials[k]], dtype=float)
+        if k == "t_stand_s"
+        else np.asarray(trials[k])
+        for k in PAIRED_COLUMNS
+    }
     if CAUSE_COLUMN in trials:
         causes = trials[CAUSE_COLUMN]
         unknown = sorted({str(c) for c in causes if c is not None and c not in FAILURE_CAUSES})
         if len(causes) != data["trials"]["lane"].size or unknown:
-            raise NotComparable(f"{path}: its trials' {CAUSE_COLUMN!r} column is not one cause per trial "
-                                f"(length {len(causes)}, unknown causes {unknown}); re-run evaluate.py to rewrite it")
+            raise NotComparable(
+                f"{path}: its trials' {CAUSE_COLUMN!r} column is not one cause per trial "
+                f"(length {len(causes)}, unknown causes {unknown}); re-run evaluate.py to rewrite it"
+            )
         data["trials"][CAUSE_COLUMN] = np.array(causes, dtype=object)
     data["path"] = str(path)
     return data
@@ -114,8 +122,11 @@ class Comparison:
     def markdown(self) -> str:
         a, b = self.a, self.b
         lines = [
-            f"A: `{a}`", f"B: `{b}`", "",
-            "| | A | B |", "|---|---:|---:|",
+            f"A: `{a}`",
+            f"B: `{b}`",
+            "",
+            "| | A | B |",
+            "|---|---:|---:|",
             f"| success (%) | {self.success_pct[0]:.2f} | {self.success_pct[1]:.2f} |",
             f"| falls (%) | {self.fall_pct[0]:.2f} | {self.fall_pct[1]:.2f} |",
             f"| t_stand, median over the {self.t_stand_both} trials both stand in (s) | "
@@ -131,22 +142,31 @@ class Comparison:
             "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for lane in self.lanes:
-            lines.append(f"| {lane['lane']} | {lane['seat_height']:.3f} | {lane['trials']} | "
-                         f"{lane['success_pct'][0]:.1f} | {lane['success_pct'][1]:.1f} | {lane['only_a']} | "
-                         f"{lane['only_b']} | {lane['mcnemar_p']:.3g} |")
+            lines.append(
+                f"| {lane['lane']} | {lane['seat_height']:.3f} | {lane['trials']} | "
+                f"{lane['success_pct'][0]:.1f} | {lane['success_pct'][1]:.1f} | {lane['only_a']} | "
+                f"{lane['only_b']} | {lane['mcnemar_p']:.3g} |"
+            )
         return "\n".join(lines)
 
     def _discordant_lines(self) -> list[str]:
         if self.discordant_causes is None:
             return []
-        words = {FELL_BEFORE_GATE: "fell before the head first reached the gate", FELL_AFTER_GATE: "fell after it",
-                 NEVER_REACHED_GATE: "never reached it", UNBALANCED: "stood but not balanced through the final second"}
+        words = {
+            FELL_BEFORE_GATE: "fell before the head first reached the gate",
+            FELL_AFTER_GATE: "fell after it",
+            NEVER_REACHED_GATE: "never reached it",
+            UNBALANCED: "stood but not balanced through the final second",
+        }
         out = []
         for key, n, stands, fails in (("only_a", self.only_a, "A", "B"), ("only_b", self.only_b, "B", "A")):
             if n:
                 counts = self.discordant_causes[key]
-                out.append(f"Of the {n} trials that stand only with {stands}, with {fails}: "
-                           + ", ".join(f"{counts[c]} {words[c]}" for c in FAILURE_CAUSES if counts[c]) + ".")
+                out.append(
+                    f"Of the {n} trials that stand only with {stands}, with {fails}: "
+                    + ", ".join(f"{counts[c]} {words[c]}" for c in FAILURE_CAUSES if counts[c])
+                    + "."
+                )
         return ["", " ".join(out)] if out else []
 
 
@@ -160,20 +180,27 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     name_a, name_b = a.get("path", "A"), b.get("path", "B")
     heights_a, heights_b = a.get("lane_heights") or [], b.get("lane_heights") or []
     if len(heights_a) != len(heights_b) or not np.allclose(heights_a, heights_b, atol=1e-4):
-        raise NotComparable(f"the chairs differ: seat heights {heights_a} in {name_a}, {heights_b} in {name_b}: "
-                            f"evaluate both with the same --lanes or --seat-heights")
+        raise NotComparable(
+            f"the chairs differ: seat heights {heights_a} in {name_a}, {heights_b} in {name_b}: "
+            f"evaluate both with the same --lanes or --seat-heights"
+        )
     if ta["lane"].shape != tb["lane"].shape:
-        raise NotComparable(f"{name_a} has {ta['lane'].size} trials, {name_b} {tb['lane'].size}: evaluate both with "
-                            f"the same --lanes and --resets (and --seat-heights)")
+        raise NotComparable(
+            f"{name_a} has {ta['lane'].size} trials, {name_b} {tb['lane'].size}: evaluate both with "
+            f"the same --lanes and --resets (and --seat-heights)"
+        )
     differ = int(((ta["lane"] != tb["lane"]) | (ta["pose_index"] != tb["pose_index"])).sum())
     if differ:
-        raise NotComparable(f"{differ} of {ta['lane'].size} trials start from another lane or pose in {name_b} than "
-                            f"in {name_a} (seeds {a.get('seed')} and {b.get('seed')}): evaluate both with the same "
-                            f"--seed, --lanes, --resets and --seat-heights")
+        raise NotComparable(
+            f"{differ} of {ta['lane'].size} trials start from another lane or pose in {name_b} than "
+            f"in {name_a} (seeds {a.get('seed')} and {b.get('seed')}): evaluate both with the same "
+            f"--seed, --lanes, --resets and --seat-heights"
+        )
     steps_a, steps_b = (x.get("protocol", {}).get("steps") for x in (a, b))
     if steps_a != steps_b:
-        raise NotComparable(f"{name_a} ran {steps_a} steps per trial, {name_b} {steps_b}: evaluate both with the "
-                            f"same --steps")
+        raise NotComparable(
+            f"{name_a} ran {steps_a} steps per trial, {name_b} {steps_b}: evaluate both with the same --steps"
+        )
 
     oa, ob = outcomes(ta), outcomes(tb)
     sa, sb = oa == 0, ob == 0
@@ -182,11 +209,17 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     for lane in np.unique(ta["lane"]):
         m = ta["lane"] == lane
         only_a, only_b = int((sa & ~sb & m).sum()), int((sb & ~sa & m).sum())
-        lanes.append({
-            "lane": int(lane), "seat_height": float(heights_a[lane]) if lane < len(heights_a) else float("nan"),
-            "trials": int(m.sum()), "success_pct": (100.0 * sa[m].mean(), 100.0 * sb[m].mean()),
-            "only_a": only_a, "only_b": only_b, "mcnemar_p": mcnemar_exact_p(only_a, only_b),
-        })
+        lanes.append(
+            {
+                "lane": int(lane),
+                "seat_height": float(heights_a[lane]) if lane < len(heights_a) else float("nan"),
+                "trials": int(m.sum()),
+                "success_pct": (100.0 * sa[m].mean(), 100.0 * sb[m].mean()),
+                "only_a": only_a,
+                "only_b": only_b,
+                "mcnemar_p": mcnemar_exact_p(only_a, only_b),
+            }
+        )
     both = sa & sb
     t_a, t_b = ta["t_stand_s"][both], tb["t_stand_s"][both]
     ok = np.isfinite(t_a) & np.isfinite(t_b)
@@ -194,15 +227,26 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> Comparison:
     only_a, only_b = int((sa & ~sb).sum()), int((sb & ~sa).sum())
     discordant = None
     if CAUSE_COLUMN in ta and CAUSE_COLUMN in tb:
-        discordant = {key: {c: int(((causes == c) & mask).sum()) for c in FAILURE_CAUSES}
-                      for key, causes, mask in (("only_a", tb[CAUSE_COLUMN], sa & ~sb),
-                                                ("only_b", ta[CAUSE_COLUMN], sb & ~sa))}
+        discordant = {
+            key: {c: int(((causes == c) & mask).sum()) for c in FAILURE_CAUSES}
+            for key, causes, mask in (("only_a", tb[CAUSE_COLUMN], sa & ~sb), ("only_b", ta[CAUSE_COLUMN], sb & ~sa))
+        }
     return Comparison(
-        a=name_a, b=name_b, num_trials=int(sa.size),
+        a=name_a,
+        b=name_b,
+        num_trials=int(sa.size),
         success_pct=(100.0 * sa.mean(), 100.0 * sb.mean()),
         fall_pct=(100.0 * (oa == 1).mean(), 100.0 * (ob == 1).mean()),
-        both_stand=int(both.sum()), only_a=only_a, only_b=only_b, neither_stands=int((~sa & ~sb).sum()),
-        mcnemar_p=mcnemar_exact_p(only_a, only_b), same_outcome=int((oa == ob).sum()), outcome_table=table,
-        lanes=lanes, t_stand_both=int(t_a.size), t_stand_median_s=(_median_or_nan(t_a), _median_or_nan(t_b)),
-        t_stand_paired_median_change_s=_median_or_nan(t_b - t_a), discordant_causes=discordant,
+        both_stand=int(both.sum()),
+        only_a=only_a,
+        only_b=only_b,
+        neither_stands=int((~sa & ~sb).sum()),
+        mcnemar_p=mcnemar_exact_p(only_a, only_b),
+        same_outcome=int((oa == ob).sum()),
+        outcome_table=table,
+        lanes=lanes,
+        t_stand_both=int(t_a.size),
+        t_stand_median_s=(_median_or_nan(t_a), _median_or_nan(t_b)),
+        t_stand_paired_median_change_s=_median_or_nan(t_b - t_a),
+        discordant_causes=discordant,
     )

@@ -17,9 +17,10 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -63,10 +64,16 @@ class EnumeratedPoses(PoseLibrary):
     fixed_index: Tensor
 
     @classmethod
-    def wrap(cls, lib: PoseLibrary, fixed_index: Tensor) -> "EnumeratedPoses":
+    def wrap(cls, lib: PoseLibrary, fixed_index: Tensor) -> EnumeratedPoses:
         out = cls(
-            lib.seated_qpos, lib.standing_qpos, lib.lane, lib.seat_height, lib.head_height_seated,
-            lib.head_height_standing, lib.lane_heights, lib.meta,
+            lib.seated_qpos,
+            lib.standing_qpos,
+            lib.lane,
+            lib.seat_height,
+            lib.head_height_seated,
+            lib.head_height_standing,
+            lib.lane_heights,
+            lib.meta,
         )
         out.fixed_index = fixed_index.to(lib.device)
         return out
@@ -76,7 +83,7 @@ class EnumeratedPoses(PoseLibrary):
             raise ValueError(f"EnumeratedPoses holds {self.fixed_index.numel()} envs, got lanes {tuple(lanes.shape)}")
         return self.fixed_index
 
-    def to(self, device: str | torch.device) -> "EnumeratedPoses":
+    def to(self, device: str | torch.device) -> EnumeratedPoses:
         return EnumeratedPoses.wrap(PoseLibrary.to(self, device), self.fixed_index.to(device))
 
 
@@ -96,13 +103,21 @@ def assign_poses(library: PoseLibrary, lanes: Tensor, seed: int) -> EnumeratedPo
 
 
 def library_for_seat_heights(
-    seat_heights: list[float], poses_per_lane: int, seed: int, device: str, workers: int = 2,
+    seat_heights: list[float],
+    poses_per_lane: int,
+    seed: int,
+    device: str,
+    workers: int = 2,
     progress: bool | None = False,
 ) -> PoseLibrary:
     """A pose library with one lane per given seat height, drawn by the IK generator (no seat jitter)."""
     arrays = generate(
-        [float(h) for h in seat_heights], poses_per_lane=poses_per_lane, seed=seed, workers=workers,
-        progress=progress, seat_jitter=0.0,
+        [float(h) for h in seat_heights],
+        poses_per_lane=poses_per_lane,
+        seed=seed,
+        workers=workers,
+        progress=progress,
+        seat_jitter=0.0,
     )
     return PoseLibrary.from_arrays(arrays, device=device)
 
@@ -170,7 +185,8 @@ class EvalRequest(RolloutRequest):
             raise EvaluationRequestError(f"trace must be 'none', 'lanes' or 'all', got {self.trace!r}")
         if self.beta_max is not None and not (math.isfinite(self.beta_max) and self.beta_max > 0):
             raise EvaluationRequestError(
-                f"beta_max must be a positive number (the delta law's action bound), got {self.beta_max}")
+                f"beta_max must be a positive number (the delta law's action bound), got {self.beta_max}"
+            )
         if self.seat_heights is not None:
             if self.lanes is not None and self.lanes != len(self.seat_heights):
                 raise EvaluationRequestError(
@@ -228,8 +244,14 @@ def seated_starts(request: EvalRequest, env_cfg: Any) -> SeatedStarts:
     the task's pose library, which must have them."""
     if request.seat_heights is not None:
         t = time.perf_counter()
-        library = library_for_seat_heights(request.seat_heights, request.resets, request.seed, request.device,
-                                           request.generator_workers, request.progress)
+        library = library_for_seat_heights(
+            request.seat_heights,
+            request.resets,
+            request.seed,
+            request.device,
+            request.generator_workers,
+            request.progress,
+        )
         return SeatedStarts(len(request.seat_heights), library, time.perf_counter() - t)
     available = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
     num_lanes = available if request.lanes is None else request.lanes
@@ -321,12 +343,19 @@ def place_trials(env: Any, request: EvalRequest, starts: SeatedStarts) -> TrialL
     return TrialLayout(starts.num_lanes, lane, poses, trace_envs)
 
 
-def run_timed_trials(env: Any, policy: LoadedPolicy, request: EvalRequest,
-                     layout: TrialLayout) -> tuple[TrialAccumulator, float]:
+def run_timed_trials(
+    env: Any, policy: LoadedPolicy, request: EvalRequest, layout: TrialLayout
+) -> tuple[TrialAccumulator, float]:
     """`run_trials` with the request's options; returns the accumulator and the rollout's wall time (s)."""
     t = time.perf_counter()
-    acc = run_trials(env, policy.act, request.protocol, layout.trace_envs,
-                     early_exit_interval=50 if request.early_exit else 0, progress=request.progress)
+    acc = run_trials(
+        env,
+        policy.act,
+        request.protocol,
+        layout.trace_envs,
+        early_exit_interval=50 if request.early_exit else 0,
+        progress=request.progress,
+    )
     if on_cuda(env):
         torch.cuda.synchronize()
     return acc, time.perf_counter() - t
@@ -350,15 +379,17 @@ class WallTimes:
     pose_generation_s: float
 
 
-def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: TrialLayout, acc: TrialAccumulator,
-                times: WallTimes) -> EvalResult:
+def make_report(
+    request: EvalRequest, env: Any, policy: LoadedPolicy, layout: TrialLayout, acc: TrialAccumulator, times: WallTimes
+) -> EvalResult:
     """The evaluation's `EvalResult`: Table 3's summary, every trial, the traces and the run's metadata."""
     per_trial = {k: v.cpu() for k, v in acc.per_trial().items()}
     terminated, success = acc.terminated.cpu(), acc.success().cpu()
     lane, poses, num_lanes = layout.lane.cpu(), layout.poses, layout.num_lanes
     released = acc.success_released_test().cpu()
-    summary = metrics.summarise(per_trial, lane, terminated, success, num_lanes,
-                                percentages={"success_released_test_pct": released})
+    summary = metrics.summarise(
+        per_trial, lane, terminated, success, num_lanes, percentages={"success_released_test_pct": released}
+    )
     for k, row in summary["lanes"].items():
         row["seat_height_nominal"] = float(poses.lane_heights[int(k)])
     failure, unbalanced_parts, failures = acc.failure_causes()
@@ -376,17 +407,27 @@ def make_report(request: EvalRequest, env: Any, policy: LoadedPolicy, layout: Tr
         trace_envs=[] if layout.trace_envs is None else layout.trace_envs.cpu().tolist(),
         joints_past_range=_joints_past_range(acc, env.joint_names),
         joints_at_clip_rising=_joints_at_clip_rising(acc, env.joint_names),
-        released_test=released_test_failures(success, released, per_trial["released_tilt_final_max"],
-                                             per_trial["capture_inside_final"], request.protocol.trunk_tilt_max),
+        released_test=released_test_failures(
+            success,
+            released,
+            per_trial["released_tilt_final_max"],
+            per_trial["capture_inside_final"],
+            request.protocol.trunk_tilt_max,
+        ),
         failure=failure,
         unbalanced_parts=unbalanced_parts,
         failures=failures,
         meta=_meta(request, env, policy, num_lanes, acc, times),
         env_info={
-            "mj_model": env.mj_model, "seat_geom": env.seat_geom, "joint_names": list(env.joint_names),
-            "dt": float(env.dt), "h_stand": float(env.cfg.rise.h_stand),
-            "h0": poses.head_height_seated[poses.fixed_index].cpu(), "torque_limits": env.torque_limits.cpu(),
-            "seated_qpos": poses.seated_qpos[poses.fixed_index].cpu(), "qpos_idx": env.qpos_idx.cpu(),
+            "mj_model": env.mj_model,
+            "seat_geom": env.seat_geom,
+            "joint_names": list(env.joint_names),
+            "dt": float(env.dt),
+            "h_stand": float(env.cfg.rise.h_stand),
+            "h0": poses.head_height_seated[poses.fixed_index].cpu(),
+            "torque_limits": env.torque_limits.cpu(),
+            "seated_qpos": poses.seated_qpos[poses.fixed_index].cpu(),
+            "qpos_idx": env.qpos_idx.cpu(),
         },
     )
 
@@ -441,8 +482,9 @@ def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
     }
 
 
-def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator,
-          times: WallTimes) -> dict:
+def _meta(
+    request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator, times: WallTimes
+) -> dict:
     """evaluation.json's fields other than the figures: what was run, on what, with which protocol, how long."""
     env_state = policy.curriculum_state_in_checkpoint
     return {
@@ -462,7 +504,9 @@ def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, 
             "beta_max_from": "checkpoint" if request.beta_max is None else "request (off the protocol)",
             "f_max_in_checkpoint": policy.f_max_in_checkpoint,
             "curriculum_state_in_checkpoint": env_state,
-            "seat_heights_generated": None if request.seat_heights is None else [float(h) for h in request.seat_heights],
+            "seat_heights_generated": None
+            if request.seat_heights is None
+            else [float(h) for h in request.seat_heights],
             "config_overrides": list(request.overrides),
         },
         "steps_run": acc.t,
@@ -472,9 +516,12 @@ def _meta(request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, 
             "pose_generation": round(times.pose_generation_s, 3),
         },
         "buffer_usage": env.sim.buffer_usage(),
-        "notes": list(NOTES) + ([] if env_state else [
-            "The checkpoint holds no curriculum state: beta_max is this config's final curriculum level's."
-        ]),
+        "notes": list(NOTES)
+        + (
+            []
+            if env_state
+            else ["The checkpoint holds no curriculum state: beta_max is this config's final curriculum level's."]
+        ),
     }
 
 
@@ -517,9 +564,20 @@ def evaluate(
     started = time.perf_counter()
     check_sit_to_stand_task(task)
     request = EvalRequest(
-        checkpoint=Path(checkpoint), task=task, lanes=lanes, resets=resets, seat_heights=seat_heights,
-        protocol=protocol or Protocol(), backend=backend, device=device, seed=seed, trace=trace,
-        generator_workers=generator_workers, early_exit=early_exit, overrides=overrides or [], progress=progress,
+        checkpoint=Path(checkpoint),
+        task=task,
+        lanes=lanes,
+        resets=resets,
+        seat_heights=seat_heights,
+        protocol=protocol or Protocol(),
+        backend=backend,
+        device=device,
+        seed=seed,
+        trace=trace,
+        generator_workers=generator_workers,
+        early_exit=early_exit,
+        overrides=overrides or [],
+        progress=progress,
         beta_max=beta_max,
     )
     env_cfg, train_cfg = evaluation_cfgs(request)
@@ -543,17 +601,36 @@ def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     """The evaluation flags (on top of cli.add_common_args)."""
     g = parser.add_argument_group("evaluation protocol")
     g.add_argument("--lanes", type=int, default=None, help="evaluate lanes 0..N-1 of the pose library (default: all 8)")
-    g.add_argument("--resets", type=int, default=None,
-                   help="trials per lane (default: 50 on CUDA, 2 on CPU); of a push sweep, per force (50; 4 on CPU)")
-    g.add_argument("--steps", type=int, default=None,
-                   help=f"episode length in control steps (default {Protocol.steps})")
-    g.add_argument("--seat-heights", dest="seat_heights", type=float, nargs="+", default=None,
-                   help="evaluate these seat tops (m), one lane each, seated starts drawn by the IK generator")
-    g.add_argument("--backend", choices=BACKENDS, default="warp",
-                   help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads")
+    g.add_argument(
+        "--resets",
+        type=int,
+        default=None,
+        help="trials per lane (default: 50 on CUDA, 2 on CPU); of a push sweep, per force (50; 4 on CPU)",
+    )
+    g.add_argument(
+        "--steps", type=int, default=None, help=f"episode length in control steps (default {Protocol.steps})"
+    )
+    g.add_argument(
+        "--seat-heights",
+        dest="seat_heights",
+        type=float,
+        nargs="+",
+        default=None,
+        help="evaluate these seat tops (m), one lane each, seated starts drawn by the IK generator",
+    )
+    g.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="warp",
+        help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads",
+    )
     g.add_argument("--out", type=str, default=None, help="output folder (default: <run>/evaluation)")
-    g.add_argument("--no-progress", dest="no_progress", action="store_true",
-                   help="no progress bar of the rollout (there is none unless stdout is a terminal)")
+    g.add_argument(
+        "--no-progress",
+        dest="no_progress",
+        action="store_true",
+        help="no progress bar of the rollout (there is none unless stdout is a terminal)",
+    )
     return parser
 
 
@@ -574,8 +651,9 @@ def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         lo, hi = FEASIBLE_SEAT_RANGE
         bad = [h for h in args.seat_heights if not lo <= h <= hi]
         if bad:
-            parser.error(f"--seat-heights must be seat tops the robot can sit on, {lo:.2f}-{hi:.2f} m for this "
-                         f"model, got {bad}")
+            parser.error(
+                f"--seat-heights must be seat tops the robot can sit on, {lo:.2f}-{hi:.2f} m for this model, got {bad}"
+            )
 
 
 def protocol_from_args(args: argparse.Namespace) -> Protocol:

@@ -50,7 +50,7 @@ def seat_off_step(touch_force: np.ndarray, threshold: float = SEAT_OFF_FORCE) ->
     loaded = np.flatnonzero(f >= threshold)
     if loaded.size == 0:
         return None
-    off = np.flatnonzero(f[loaded[0]:] < threshold)
+    off = np.flatnonzero(f[loaded[0] :] < threshold)
     return None if off.size == 0 else int(loaded[0] + off[0])
 
 
@@ -73,8 +73,9 @@ def _markers(ax, t_off: float | None, t_rise: float | None) -> None:
         ax.axvline(t_rise, color="green", lw=1.2, ls="--", label=f"90% rise ({t_rise:.2f} s)")
 
 
-def plot_pitch_joints(series: dict, joint_names: list[str], dt: float, h0: float, h_stand: float,
-                      path: str | Path, extra_s: float = 1.5) -> Path:
+def plot_pitch_joints(
+    series: dict, joint_names: list[str], dt: float, h0: float, h_stand: float, path: str | Path, extra_s: float = 1.5
+) -> Path:
     """Fig. 3: pitch-joint torques (applied) and angles over the rise, seat-off and 90%-rise lines."""
     import matplotlib
 
@@ -139,8 +140,16 @@ def plot_cop_locus(series: dict, dt: float, path: str | Path) -> Path:
     ax.plot(seat[0], seat[1], "s", color="saddlebrown", ms=6, zorder=5, label="seat load point")
     off = seat_off_step(series["touch_force"])
     if off is not None:
-        ax.plot(cop[off, 0], cop[off, 1], "x", color="red", ms=9, mew=2, zorder=6,
-                label=f"seat-off ({(off + 1) * dt:.2f} s)")
+        ax.plot(
+            cop[off, 0],
+            cop[off, 1],
+            "x",
+            color="red",
+            ms=9,
+            mew=2,
+            zorder=6,
+            label=f"seat-off ({(off + 1) * dt:.2f} s)",
+        )
     c = series["hull_centroid"][-1]
     ax.plot(c[0], c[1], "*", color="black", ms=14, zorder=6, label="support centroid (final)")
     ax.set_aspect("equal")
@@ -160,8 +169,18 @@ def plot_cop_locus(series: dict, dt: float, path: str | Path) -> Path:
 # ==============================================================================================================
 
 
-def stop_motion(mjm, seat_geom: int, qpos: np.ndarray, seat_top: float, steps: list[int], dt: float,
-                path: str | Path, width: int = 360, height: int = 480, keep_rows: float = 0.7) -> Path:
+def stop_motion(
+    mjm,
+    seat_geom: int,
+    qpos: np.ndarray,
+    seat_top: float,
+    steps: list[int],
+    dt: float,
+    path: str | Path,
+    width: int = 360,
+    height: int = 480,
+    keep_rows: float = 0.7,
+) -> Path:
     """Sagittal frames at `steps`, side by side with their times, as one PNG (the bare floor in the bottom
     1 - `keep_rows` of each frame is cropped)."""
     import matplotlib
@@ -187,8 +206,17 @@ def stop_motion(mjm, seat_geom: int, qpos: np.ndarray, seat_top: float, steps: l
     return path
 
 
-def rollout_video(mjm, seat_geom: int, qpos: np.ndarray, seat_top: float, dt: float, path: str | Path,
-                  seconds: float | None = 8.0, width: int = 640, height: int = 360) -> Path:
+def rollout_video(
+    mjm,
+    seat_geom: int,
+    qpos: np.ndarray,
+    seat_top: float,
+    dt: float,
+    path: str | Path,
+    seconds: float | None = 8.0,
+    width: int = 640,
+    height: int = 360,
+) -> Path:
     """MP4 of the rollout at the control rate (the first `seconds`; None = all of it)."""
     from sts_gym.utils.render import RolloutRenderer, write_video
 
@@ -203,8 +231,9 @@ def rollout_video(mjm, seat_geom: int, qpos: np.ndarray, seat_top: float, dt: fl
     return path
 
 
-def make_figures(result, out_dir: str | Path, video: bool = True, frames: int = 6,
-                 video_seconds: float | None = 8.0) -> dict:
+def make_figures(
+    result, out_dir: str | Path, video: bool = True, frames: int = 6, video_seconds: float | None = 8.0
+) -> dict:
     """All figures of the representative traced trial into `out_dir`; returns {name: path, "trial": {...}}."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -222,11 +251,13 @@ def make_figures(result, out_dir: str | Path, video: bool = True, frames: int = 
     rise = rise_step(s["head_height"], h0, h_stand)
     last = n - 1 if rise is None else min(n - 1, rise + int(round(0.5 / dt)))
     picks = sorted({int(round(x)) for x in np.linspace(0, last, max(frames, 2))})
-    paths["stop_motion"] = stop_motion(info["mj_model"], info["seat_geom"], s["qpos"], seat_top, picks, dt,
-                                       out / "stop_motion.png")
+    paths["stop_motion"] = stop_motion(
+        info["mj_model"], info["seat_geom"], s["qpos"], seat_top, picks, dt, out / "stop_motion.png"
+    )
     if video:
-        paths["video"] = rollout_video(info["mj_model"], info["seat_geom"], s["qpos"], seat_top, dt,
-                                       out / "rollout.mp4", seconds=video_seconds)
+        paths["video"] = rollout_video(
+            info["mj_model"], info["seat_geom"], s["qpos"], seat_top, dt, out / "rollout.mp4", seconds=video_seconds
+        )
     summary = {
         "trial": int(env),
         "lane": int(result.lane[env]),

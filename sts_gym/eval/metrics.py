@@ -25,15 +25,15 @@ from torch import Tensor
 __all__ = [
     "METRIC_KEYS",
     "action_jitter",
-    "dof_jitter",
-    "torque_safety",
-    "joint_safety",
-    "energy",
-    "t_stand",
     "balanced_success",
     "capture_point_inside_fraction",
-    "summarise",
+    "dof_jitter",
+    "energy",
+    "joint_safety",
     "markdown_table",
+    "summarise",
+    "t_stand",
+    "torque_safety",
 ]
 
 METRIC_KEYS = (
@@ -122,11 +122,7 @@ def balanced_success(
     head > gate, ||v_com_xy|| < speed_max and |trunk tilt| < tilt_max.
     """
     s = slice(max(head_h.shape[0] - int(final_steps), 0), None)
-    ok = (
-        (head_h[s] > gate)
-        & (com_vel_xy[s].norm(dim=-1) < speed_max)
-        & (trunk_tilt[s].abs() < tilt_max)
-    ).all(dim=0)
+    ok = ((head_h[s] > gate) & (com_vel_xy[s].norm(dim=-1) < speed_max) & (trunk_tilt[s].abs() < tilt_max)).all(dim=0)
     return ok & ~terminated.bool()
 
 

@@ -21,8 +21,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from sts_gym.eval.evaluator import (RolloutRequest, build_rollout_env, load_checkpoint, on_cuda, rollout_cfgs,
-                                    run_meta)
+from sts_gym.eval.evaluator import RolloutRequest, build_rollout_env, load_checkpoint, on_cuda, rollout_cfgs, run_meta
 from sts_gym.eval.trials import roll_out
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.task_registry import task_registry
@@ -53,8 +52,10 @@ def check_push_task(task: str) -> None:
     """A task whose env takes no `push_force` evaluation option is one clear error, before anything is built."""
     task_class = task_registry.get_task_class(task)
     if PUSH_OPTION not in getattr(task_class, "evaluation_options", ()):
-        raise PushSweepError(f"the push sweep needs a task with fixed-force pushes (the {PUSH_OPTION!r} evaluation "
-                             f"option) and task {task!r} ({task_class.__name__}) has none")
+        raise PushSweepError(
+            f"the push sweep needs a task with fixed-force pushes (the {PUSH_OPTION!r} evaluation "
+            f"option) and task {task!r} ({task_class.__name__}) has none"
+        )
 
 
 def check_forces(forces: Sequence[float]) -> list[float]:
@@ -154,8 +155,9 @@ def max_force_survived(forces: Sequence[float], survival_pct: Sequence[float], t
     return best
 
 
-def summarise(forces: Sequence[float], force_index: Tensor, survived: Tensor, fall_time_s: Tensor,
-              pushes: Tensor) -> dict:
+def summarise(
+    forces: Sequence[float], force_index: Tensor, survived: Tensor, fall_time_s: Tensor, pushes: Tensor
+) -> dict:
     """Per force (`forces[force_index[k]]` is trial k's): trials, survived, survival_pct, mean_fall_time_s (over the
     trials that fell; NaN if none did), mean_pushes; overall: trials, survival_pct, max_force_survived_<q>."""
     idx, ok = force_index.long().cpu(), survived.bool().cpu()
@@ -164,14 +166,16 @@ def summarise(forces: Sequence[float], force_index: Tensor, survived: Tensor, fa
     for i, force in enumerate(forces):
         sel = idx == i
         n, fell = int(sel.sum()), sel & ~ok
-        rows.append({
-            "force_N": float(force),
-            "trials": n,
-            "survived": int((sel & ok).sum()),
-            "survival_pct": 100.0 * float((sel & ok).sum()) / n if n else math.nan,
-            "mean_fall_time_s": float(fall[fell].mean()) if bool(fell.any()) else math.nan,
-            "mean_pushes": float(pushes[sel].mean()) if n else math.nan,
-        })
+        rows.append(
+            {
+                "force_N": float(force),
+                "trials": n,
+                "survived": int((sel & ok).sum()),
+                "survival_pct": 100.0 * float((sel & ok).sum()) / n if n else math.nan,
+                "mean_fall_time_s": float(fall[fell].mean()) if bool(fell.any()) else math.nan,
+                "mean_pushes": float(pushes[sel].mean()) if n else math.nan,
+            }
+        )
     rates = [r["survival_pct"] for r in rows]
     overall: dict[str, Any] = {"trials": int(idx.numel()), "survival_pct": 100.0 * float(ok.double().mean())}
     for q in SURVIVAL_THRESHOLDS_PCT:
@@ -195,8 +199,10 @@ class PushSweepResult:
         lines = ["| Force (N) | Trials | Survived (%) | Mean fall time (s) |", "|---:|---:|---:|---:|"]
         for r in self.summary["forces"]:
             rate, fall = r["survival_pct"], r["mean_fall_time_s"]
-            lines.append(f"| {r['force_N']:g} | {r['trials']} | {'N/A' if math.isnan(rate) else f'{rate:.1f}'} | "
-                         f"{'no falls' if math.isnan(fall) else f'{fall:.2f}'} |")
+            lines.append(
+                f"| {r['force_N']:g} | {r['trials']} | {'N/A' if math.isnan(rate) else f'{rate:.1f}'} | "
+                f"{'no falls' if math.isnan(fall) else f'{fall:.2f}'} |"
+            )
         lines.append("")
         for q in SURVIVAL_THRESHOLDS_PCT:
             force = self.overall[f"max_force_survived_{q}"]
@@ -205,8 +211,13 @@ class PushSweepResult:
         return "\n".join(lines)
 
     def to_json(self) -> dict:
-        return {"schema": SCHEMA, **self.meta, "summary": self.summary, "table_markdown": self.markdown(),
-                "trials": self.trials}
+        return {
+            "schema": SCHEMA,
+            **self.meta,
+            "summary": self.summary,
+            "table_markdown": self.markdown(),
+            "trials": self.trials,
+        }
 
 
 # ==============================================================================================================
@@ -253,8 +264,17 @@ def push_sweep(
     started = time.perf_counter()
     check_push_task(task)
     request = PushSweepRequest(
-        checkpoint=Path(checkpoint), task=task, forces=forces, resets=resets, seconds=seconds, backend=backend,
-        device=device, seed=seed, overrides=overrides or [], early_exit=early_exit, progress=progress,
+        checkpoint=Path(checkpoint),
+        task=task,
+        forces=forces,
+        resets=resets,
+        seconds=seconds,
+        backend=backend,
+        device=device,
+        seed=seed,
+        overrides=overrides or [],
+        early_exit=early_exit,
+        progress=progress,
     )
     env_cfg, train_cfg = rollout_cfgs(request)
     steps = sweep_steps(request, env_cfg)
@@ -265,8 +285,9 @@ def push_sweep(
         force_index = torch.arange(len(request.forces), device=env.device).repeat_interleave(request.resets)
         env.set_evaluation_mode(**{PUSH_OPTION: torch.tensor(request.forces, device=env.device)[force_index]})
         t = time.perf_counter()
-        trials = roll_out(env, act, steps, PushTrials, early_exit_interval=50 if request.early_exit else 0,
-                          progress=request.progress)
+        trials = roll_out(
+            env, act, steps, PushTrials, early_exit_interval=50 if request.early_exit else 0, progress=request.progress
+        )
         if on_cuda(env):
             torch.cuda.synchronize()
         rollout_s = time.perf_counter() - t
@@ -275,8 +296,17 @@ def push_sweep(
         env.sim.close()
 
 
-def _report(request: PushSweepRequest, env: Any, trials: PushTrials, force_index: Tensor, steps: int,
-            iteration: int, infos: dict, started: float, rollout_s: float) -> PushSweepResult:
+def _report(
+    request: PushSweepRequest,
+    env: Any,
+    trials: PushTrials,
+    force_index: Tensor,
+    steps: int,
+    iteration: int,
+    infos: dict,
+    started: float,
+    rollout_s: float,
+) -> PushSweepResult:
     from sts_gym.utils.runner import ENV_STATE_KEY  # imports rsl-rl
 
     survived, fall = ~trials.fell.cpu(), trials.fall_time_s().cpu()
@@ -293,8 +323,10 @@ def _report(request: PushSweepRequest, env: Any, trials: PushTrials, force_index
     dt, push = float(env.dt), env.cfg.push
     notes = list(NOTES)
     if steps < int(round(push.interval_s[0] / dt)):
-        notes.append(f"No push comes within the rollout: it is shorter than the first push's earliest time "
-                     f"({push.interval_s[0]:g} s).")
+        notes.append(
+            f"No push comes within the rollout: it is shorter than the first push's earliest time "
+            f"({push.interval_s[0]:g} s)."
+        )
     meta = {
         **run_meta(request, env, iteration),
         "protocol": {

@@ -21,8 +21,13 @@ from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.errors import UserError
 
 SCHEMA = "sts_gym.reproducibility/1"
-POOLED = {"success_pct": "success_pct", "falls_pct": "fall_pct", "t_stand_s": "t_stand_s", "energy_J": "energy_J",
-          "S_q": "S_q"}
+POOLED = {
+    "success_pct": "success_pct",
+    "falls_pct": "fall_pct",
+    "t_stand_s": "t_stand_s",
+    "energy_J": "energy_J",
+    "S_q": "S_q",
+}
 
 
 class RecordError(UserError, ValueError):
@@ -47,22 +52,37 @@ def pooled_figures(evaluations: Sequence[dict[str, Any]]) -> dict[str, float]:
     shas = {e.get("checkpoint_sha256") for e in evaluations}
     if len(shas) != 1:
         raise RecordError("the evaluations are of different checkpoints (checkpoint_sha256 differs)")
+
     def column(e: dict[str, Any], key: str) -> torch.Tensor:  # evaluation files write NaN as null
         return torch.tensor([math.nan if v is None else float(v) for v in e["trials"][key]], dtype=torch.float64)
 
-    cat = {k: torch.cat([column(e, k) for e in evaluations])
-           for k in ("lane", "terminated", "success", "t_stand_s", "energy_J", "S_q")}
+    cat = {
+        k: torch.cat([column(e, k) for e in evaluations])
+        for k in ("lane", "terminated", "success", "t_stand_s", "energy_J", "S_q")
+    }
     num_lanes = max(len(e["lane_heights"]) for e in evaluations)
-    overall = summarise({k: cat[k] for k in ("t_stand_s", "energy_J", "S_q")}, cat["lane"], cat["terminated"].bool(),
-                        cat["success"].bool(), num_lanes)["overall"]
+    overall = summarise(
+        {k: cat[k] for k in ("t_stand_s", "energy_J", "S_q")},
+        cat["lane"],
+        cat["terminated"].bool(),
+        cat["success"].bool(),
+        num_lanes,
+    )["overall"]
     out: dict[str, Any] = {name: float(overall[key]) for name, key in POOLED.items()}
     out = {k: None if math.isnan(v) else v for k, v in out.items()}  # e.g. t_stand when no trial stood
     out["trials"] = int(cat["lane"].numel())
     return out
 
 
-def run_entry(run_dir: str | Path, evaluations: Sequence[str | Path], *, card: str, commit: str,
-              wall_minutes: float, c_evaluation: str | Path | None = None) -> dict[str, Any]:
+def run_entry(
+    run_dir: str | Path,
+    evaluations: Sequence[str | Path],
+    *,
+    card: str,
+    commit: str,
+    wall_minutes: float,
+    c_evaluation: str | Path | None = None,
+) -> dict[str, Any]:
     """One record entry for the run in `run_dir`, judged on its final checkpoint's `evaluations`."""
     run_dir = Path(run_dir)
     env_cfg, train_cfg = (_read_json(run_dir / name) for name in ("env_cfg.json", "train_cfg.json"))

@@ -14,8 +14,15 @@ import torch
 from torch import Tensor
 
 from sts_gym.eval import metrics
-from sts_gym.eval.trials import (BALANCE_PARTS, FAILURE_CAUSES, FELL_AFTER_GATE, FELL_BEFORE_GATE, NEVER_REACHED_GATE,
-                                 UNBALANCED, Protocol)
+from sts_gym.eval.trials import (
+    BALANCE_PARTS,
+    FAILURE_CAUSES,
+    FELL_AFTER_GATE,
+    FELL_BEFORE_GATE,
+    NEVER_REACHED_GATE,
+    UNBALANCED,
+    Protocol,
+)
 from sts_gym.utils.checkpoints import write_texts_atomically
 
 SCHEMA = "sts_gym.evaluation/1"
@@ -66,15 +73,18 @@ class EvalResult:
         released = self.overall.get("success_released_test_pct")
         if released is not None:
             lanes = " / ".join(f"{r['success_released_test_pct']:.0f}" for r in self.summary["lanes"].values())
-            notes.append(f"Success by the paper's released evaluator's test (trunk tilt from the pelvis, capture point "
-                         f"inside the support polygon): {released:.1f}% (per lane {lanes})" + self._released_why())
+            notes.append(
+                f"Success by the paper's released evaluator's test (trunk tilt from the pelvis, capture point "
+                f"inside the support polygon): {released:.1f}% (per lane {lanes})" + self._released_why()
+            )
         why = self._failures_note()
         if why:
             notes.append(why)
         if self.joints_past_range:
             shares = ", ".join(f"{j} {100 * v:.1f}%" for j, v in self.joints_past_range.items())
-            notes.append(f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): "
-                         f"{shares}")
+            notes.append(
+                f"Steps past the joint's range (share of all trial steps; S_q counts a step with any): {shares}"
+            )
         rise = self._rise_note()
         if rise:
             notes.append(rise)
@@ -90,12 +100,16 @@ class EvalResult:
             return ""
         lanes = " / ".join(f"{r['t_rise_start_s']:.2f} + {r['rise_s']:.2f}" for r in self.summary["lanes"].values())
         cm = 100 * self.meta.get("protocol", {}).get("rise_start_m", Protocol.rise_start_m)
-        text = (f"t_stand in two parts (means, seconds): until the head is {cm:g} cm above its seated start "
-                f"{start:.2f}, then to the gate {rise:.2f} (per lane: {lanes})")
+        text = (
+            f"t_stand in two parts (means, seconds): until the head is {cm:g} cm above its seated start "
+            f"{start:.2f}, then to the gate {rise:.2f} (per lane: {lanes})"
+        )
         named = {j: v for j, v in self.joints_at_clip_rising.items() if v >= self.CLIP_NOTE_MIN}
         if named:
-            text += ("; rising, the action is at the clip (the delta law's most) in this share of the steps: "
-                     + ", ".join(f"{j} {100 * v:.0f}%" for j, v in named.items()))
+            text += (
+                "; rising, the action is at the clip (the delta law's most) in this share of the steps: "
+                + ", ".join(f"{j} {100 * v:.0f}%" for j, v in named.items())
+            )
         return text
 
     def _failures_note(self) -> str:
@@ -108,15 +122,22 @@ class EvalResult:
         fell = f[FELL_BEFORE_GATE] + f[FELL_AFTER_GATE]
         parts = f["unbalanced_parts"]
         p = self.meta.get("protocol", {})
-        limits = {"head_low": "head at or below the gate",
-                  "com_fast": f"COM speed at or above {p.get('com_speed_max', Protocol.com_speed_max):g} m/s",
-                  "tilted": f"trunk tilt at or above {p.get('trunk_tilt_max', Protocol.trunk_tilt_max):g} rad"}
-        text = (f"Why the {failed} trials that are not successes fail: {fell} fell ({f[FELL_BEFORE_GATE]} before their "
-                f"head first reached the gate, {f[FELL_AFTER_GATE]} after), {f[NEVER_REACHED_GATE]} ran to the end "
-                f"without reaching it, {f[UNBALANCED]} stood but were not balanced through the final second")
+        limits = {
+            "head_low": "head at or below the gate",
+            "com_fast": f"COM speed at or above {p.get('com_speed_max', Protocol.com_speed_max):g} m/s",
+            "tilted": f"trunk tilt at or above {p.get('trunk_tilt_max', Protocol.trunk_tilt_max):g} rad",
+        }
+        text = (
+            f"Why the {failed} trials that are not successes fail: {fell} fell ({f[FELL_BEFORE_GATE]} before their "
+            f"head first reached the gate, {f[FELL_AFTER_GATE]} after), {f[NEVER_REACHED_GATE]} ran to the end "
+            f"without reaching it, {f[UNBALANCED]} stood but were not balanced through the final second"
+        )
         if f[UNBALANCED]:
-            text += (" (" + ", ".join(f"{limits[k]} in {parts[k]}" for k in BALANCE_PARTS)
-                     + " at some step of it; a trial can count under several)")
+            text += (
+                " ("
+                + ", ".join(f"{limits[k]} in {parts[k]}" for k in BALANCE_PARTS)
+                + " at some step of it; a trial can count under several)"
+            )
         return text
 
     def _released_why(self) -> str:
@@ -124,9 +145,11 @@ class EvalResult:
         if not r or not r["our_successes"]:
             return ""
         spread = r["pelvis_tilt_final_max_of_ours_rad"]
-        return (f"; of our {r['our_successes']} successes, {r['ours_failing_tilt']} fail its tilt limit of "
-                f"{r['tilt_max_rad']:g} rad (the final second's largest pelvis tilt: median {spread['median']:.2f}, "
-                f"{spread['min']:.2f}-{spread['max']:.2f} rad) and {r['ours_failing_capture_point']} its capture point")
+        return (
+            f"; of our {r['our_successes']} successes, {r['ours_failing_tilt']} fail its tilt limit of "
+            f"{r['tilt_max_rad']:g} rad (the final second's largest pelvis tilt: median {spread['median']:.2f}, "
+            f"{spread['min']:.2f}-{spread['max']:.2f} rad) and {r['ours_failing_capture_point']} its capture point"
+        )
 
     def to_json(self, name: str = "Full") -> dict:
         trials = {

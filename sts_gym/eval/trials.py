@@ -31,8 +31,9 @@ from __future__ import annotations
 
 import math
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -52,8 +53,9 @@ def released_tilt(pelvis_quat: Tensor) -> Tensor:
     return torch.maximum(torch.asin(g[:, 1]).abs(), torch.asin(g[:, 0]).abs())
 
 
-def released_test_failures(success: Tensor, released_success: Tensor, tilt_final_max: Tensor,
-                           capture_inside_final: Tensor, tilt_max: float) -> dict:
+def released_test_failures(
+    success: Tensor, released_success: Tensor, tilt_final_max: Tensor, capture_inside_final: Tensor, tilt_max: float
+) -> dict:
     """Why the trials that pass our balanced-success test fail the released evaluator's (host; for the report):
     counts of our successes, of the released test's, of ours with the final second's pelvis tilt at or past
     `tilt_max` and of ours with the capture point outside at any final-second step, and the spread (rad) of the
@@ -82,8 +84,9 @@ FAILURE_CAUSES = (FELL_BEFORE_GATE, FELL_AFTER_GATE, NEVER_REACHED_GATE, UNBALAN
 BALANCE_PARTS = ("head_low", "com_fast", "tilted")
 
 
-def failure_causes(success: Tensor, terminated: Tensor, reached_gate: Tensor,
-                   final_failing_steps: dict[str, Tensor]) -> tuple[list[str | None], list[list[str] | None], dict]:
+def failure_causes(
+    success: Tensor, terminated: Tensor, reached_gate: Tensor, final_failing_steps: dict[str, Tensor]
+) -> tuple[list[str | None], list[list[str] | None], dict]:
     """Why each trial is not a success (host; for the report). Returns, per trial, one of `FAILURE_CAUSES` (None for
     a success) and, for an unbalanced one, the `BALANCE_PARTS` it broke in at least one step of the final second
     (`final_failing_steps`: (N,) such steps per part; None for the others); and the counts: each cause's, and of the
@@ -100,8 +103,9 @@ def failure_causes(success: Tensor, terminated: Tensor, reached_gate: Tensor,
     cause[unbalanced] = 3
     broke = {part: unbalanced & (final_failing_steps[part].detach().cpu() > 0) for part in BALANCE_PARTS}
     codes = [None if c < 0 else FAILURE_CAUSES[c] for c in cause.tolist()]
-    parts = [[part for part in BALANCE_PARTS if broke[part][i]] if u else None
-             for i, u in enumerate(unbalanced.tolist())]
+    parts = [
+        [part for part in BALANCE_PARTS if broke[part][i]] if u else None for i, u in enumerate(unbalanced.tolist())
+    ]
     counts = {name: int((cause == i).sum()) for i, name in enumerate(FAILURE_CAUSES)}
     counts["unbalanced_parts"] = {part: int(b.sum()) for part, b in broke.items()}
     return codes, parts, counts
@@ -213,7 +217,8 @@ class TrialAccumulator:
         self.balanced_run_released = torch.where(act, run, self.balanced_run_released)
         in_final = act & (self.step_index >= self.final_start)
         self.final_released_tilt_max = torch.where(
-            in_final, torch.maximum(self.final_released_tilt_max, pelvis_tilt), self.final_released_tilt_max)
+            in_final, torch.maximum(self.final_released_tilt_max, pelvis_tilt), self.final_released_tilt_max
+        )
         self.final_capture_inside_steps += (in_final & inside).float()
         for part, held in zip(BALANCE_PARTS, (head_above, still, upright)):
             self.final_failing_steps[part] += (in_final & ~held).float()
@@ -234,12 +239,23 @@ class TrialAccumulator:
     def _trace_values(self, env) -> dict[str, Tensor]:
         i = self.trace_envs
         values = {
-            "qpos": env.sim.qpos, "pelvis_quat": env.sim.xquat[:, env.root_body], "dof_pos": env.dof_pos,
-            "dof_vel": env.dof_vel, "actions": env.actions,
-            "torques_cmd": env.torques_cmd, "applied_torques": env.applied_torques, "head_height": env.head_height,
-            "com": env.com, "com_vel": env.com_vel, "trunk_tilt": env.trunk_tilt, "touch_force": env.touch_force,
-            "touch_pos": env.touch_pos, "foot_corner_contact": env.foot_corner_contact, "cop": env.cop,
-            "hull_centroid": env.hull_centroid, "alive": self.active,  # alive: this step belongs to the trial
+            "qpos": env.sim.qpos,
+            "pelvis_quat": env.sim.xquat[:, env.root_body],
+            "dof_pos": env.dof_pos,
+            "dof_vel": env.dof_vel,
+            "actions": env.actions,
+            "torques_cmd": env.torques_cmd,
+            "applied_torques": env.applied_torques,
+            "head_height": env.head_height,
+            "com": env.com,
+            "com_vel": env.com_vel,
+            "trunk_tilt": env.trunk_tilt,
+            "touch_force": env.touch_force,
+            "touch_pos": env.touch_pos,
+            "foot_corner_contact": env.foot_corner_contact,
+            "cop": env.cop,
+            "hull_centroid": env.hull_centroid,
+            "alive": self.active,  # alive: this step belongs to the trial
         }
         return {k: v[i] for k, v in values.items()}
 
@@ -306,8 +322,14 @@ class StepRecorder(typing.Protocol):
     def all_finished(self) -> Tensor: ...
 
 
-def roll_out(env: Any, policy: Callable, steps: int, make_recorder: Callable[[Any], StepRecorder],
-             early_exit_interval: int = 50, progress: bool | None = None) -> StepRecorder:
+def roll_out(
+    env: Any,
+    policy: Callable,
+    steps: int,
+    make_recorder: Callable[[Any], StepRecorder],
+    early_exit_interval: int = 50,
+    progress: bool | None = None,
+) -> StepRecorder:
     """Reset every env, build `make_recorder(env)` on the reset state and roll `policy` for `steps` steps with it
     observing each one (earlier, checked every `early_exit_interval` steps, once every trial has ended).
 
@@ -336,8 +358,15 @@ def roll_out(env: Any, policy: Callable, steps: int, make_recorder: Callable[[An
     return recorder
 
 
-def run_trials(env: Any, policy: Callable, protocol: Protocol, trace_envs: Tensor | None = None,
-               early_exit_interval: int = 50, progress: bool | None = None) -> TrialAccumulator:
+def run_trials(
+    env: Any,
+    policy: Callable,
+    protocol: Protocol,
+    trace_envs: Tensor | None = None,
+    early_exit_interval: int = 50,
+    progress: bool | None = None,
+) -> TrialAccumulator:
     """`roll_out` of the protocol: `protocol.steps` steps recorded by a `TrialAccumulator`."""
-    return roll_out(env, policy, protocol.steps, lambda e: TrialAccumulator(e, protocol, trace_envs),
-                    early_exit_interval, progress)
+    return roll_out(
+        env, policy, protocol.steps, lambda e: TrialAccumulator(e, protocol, trace_envs), early_exit_interval, progress
+    )
