@@ -22,6 +22,14 @@ PAPER_BETA_FLOOR_M = (41.1, 35.0)
 PAPER_F_INIT, PAPER_BETA_INIT, PAPER_BETA_MIN = 200.0, 1.0, 0.6
 
 
+FINAL_STEPS_TAG = "Curriculum/final_condition_env_steps"
+
+
+def has_column(path: Path, tag: str) -> bool:
+    with open(path, newline="") as f:
+        return tag in (csv.DictReader(f).fieldnames or [])
+
+
 def read_curve(path: Path, tag: str) -> tuple[list[int], list[float]]:
     with open(path, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get(tag)]
@@ -61,24 +69,26 @@ def main(argv: list[str] | None = None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    panels = [
+        ("Curriculum/f_max", "assist F_max (N, mean over envs)", 1.0),
+        ("Curriculum/beta_max", "action bound beta_max (mean over envs)", 1.0),
+        ("Curriculum/top_level_fraction", "envs at the final level (F = 0, beta = 0.6)", 1.0),
+    ]
+    if any(has_column(path, FINAL_STEPS_TAG) for _, path in runs):  # runs that log it (since the probes came)
+        panels.append((FINAL_STEPS_TAG, "env steps at the final condition (millions, cumulative)", 1e-6))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
     scale = args.env_steps_per_iteration / 1e6
     for run in (0, 1):
         label = "paper (SB3, CPU)" if run == 0 else None
         axes[0].plot(*paper_f_max(run), color="0.6", ls="--", label=label)
         axes[1].plot(*paper_beta(run), color="0.6", ls="--", label=label)
     for name, path in runs:
-        for ax, tag in zip(axes, ("Curriculum/f_max", "Curriculum/beta_max", "Curriculum/top_level_fraction")):
+        for ax, (tag, _, factor) in zip(axes, panels):
+            if not has_column(path, tag):
+                continue
             it, v = read_curve(path, tag)
-            ax.plot([i * scale for i in it], v, label=name)
-    for ax, title in zip(
-        axes,
-        (
-            "assist F_max (N, mean over envs)",
-            "action bound beta_max (mean over envs)",
-            "envs at the final level (F = 0, beta = 0.6)",
-        ),
-    ):
+            ax.plot([i * scale for i in it], [x * factor for x in v], label=name)
+    for ax, (_, title, _) in zip(axes, panels):
         ax.set_title(title)
         ax.set_xlabel("env steps (millions)")
         ax.grid(alpha=0.3)
