@@ -1,4 +1,6 @@
-"""Roll out a trained policy of any task: exports it (TorchScript + ONNX) and writes an MP4 of the rollout.
+"""Roll out a trained policy of any task: exports it (TorchScript + ONNX) and shows the rollout in MuJoCo's viewer
+(real time; Space pauses, Right arrow steps while paused, closing the window ends it) where there is a display, or
+writes an MP4 of it with --headless or without a display.
 
     python sts_gym/scripts/play.py --task=g1_sts                    # the shipped policy (resources/policies/...)
     python sts_gym/scripts/play.py --task=g1_sts --load_run -1      # the latest run under logs/<experiment>/
@@ -34,6 +36,7 @@ from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_c
 from sts_gym.utils.run_folders import require_writable_folder  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
 from sts_gym.utils.trained_config import warn_if_trained_differently  # noqa: E402
+from sts_gym.utils.viewer import RolloutViewer, display_available  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -49,6 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)",
     )
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
+    headless = next(a for a in p._actions if a.dest == "headless")  # the shared flag, said for play.py
+    headless.help = "Run without a viewer: write the MP4 (the default where there is no display)."
     g.add_argument(
         "--out",
         type=str,
@@ -133,7 +138,8 @@ def video_name(args: argparse.Namespace) -> str:
 
 
 def play(args: argparse.Namespace) -> dict:
-    if not args.no_video:
+    use_viewer = not args.headless and display_available()
+    if not args.no_video and not use_viewer:
         require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
     check_task_flags(args, task_registry.get_task_class(args.task))
@@ -160,21 +166,30 @@ def play(args: argparse.Namespace) -> dict:
     watch = NonFiniteWatch(env)
     steps = int(round(args.seconds / env.dt))
     qpos, head = [], []
+    viewer = RolloutViewer(env) if use_viewer else None
     with torch.inference_mode():
         for _ in range(steps):
+            if viewer is not None and not viewer.wait_for_step():
+                break  # the window was closed
             obs, _, dones, _ = env.step(policy(obs))
             watch.record(env)
             watch.check()  # the loop syncs every step anyway
             qpos.append(env.sim.qpos[0].cpu().numpy().copy())
             head.append(float(env.head_height[0]))
+            if viewer is not None:
+                viewer.show()
             if bool(dones[0]):
                 break
+    if viewer is not None:
+        viewer.close()
     label, seat = env.evaluation_label(0), env.video_seat(0)
-    print(
-        f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m over {len(head) * env.dt:.2f} s"
-    )
+    if head:  # none when the viewer was closed before the first step
+        print(
+            f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m over "
+            f"{len(head) * env.dt:.2f} s"
+        )
     result = {"checkpoint": str(ckpt), "exported": [str(p) for p in exported], "head_height": head}
-    if not args.no_video:
+    if not args.no_video and viewer is None:
         from sts_gym.utils.render import RolloutRenderer, write_video
 
         r = RolloutRenderer(env.mj_model, None if seat is None else seat[0])
