@@ -1,8 +1,18 @@
+import re
+from pathlib import Path
+
 from setuptools import find_packages, setup
+
+
+def package_version() -> str:
+    """sts_gym.__version__, read from the file (importing the package here would need its dependencies)."""
+    text = (Path(__file__).resolve().parent / "sts_gym" / "__init__.py").read_text()
+    return re.search(r'^__version__ = "([^"]+)"', text, re.MULTILINE).group(1)
+
 
 setup(
     name="sts_gym",
-    version="0.1.0",
+    version=package_version(),
     description="Isaac-free legged_gym-style humanoid whole-body skills on MuJoCo Warp + rsl-rl (G1 sit-to-stand)",
     packages=find_packages(include=["sts_gym", "sts_gym.*"]),
     python_requires=">=3.10",
