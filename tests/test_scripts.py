@@ -129,6 +129,7 @@ def _play(trained: Path, out: Path, *extra: str) -> dict:
                 "0.1",
                 "--out",
                 str(out),
+                "--headless",  # the MP4 path, also where a display exists
                 *extra,
             ]
         )

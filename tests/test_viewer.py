@@ -119,7 +119,7 @@ def test_play_help_says_what_headless_does():
     parser_help = subprocess.run(
         [sys.executable, play_script.__file__, "--help"], capture_output=True, text=True, check=True
     ).stdout
-    assert "Run without a viewer: write the MP4" in " ".join(parser_help.split())
+    assert "Run without a viewer (play.py writes the MP4 instead" in " ".join(parser_help.split())
 
 
 def test_a_display_that_cannot_be_opened_is_one_error_line(monkeypatch):

@@ -52,8 +52,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)",
     )
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
-    headless = next(a for a in p._actions if a.dest == "headless")  # the shared flag, said for play.py
-    headless.help = "Run without a viewer: write the MP4 (the default where there is no display)."
     g.add_argument(
         "--out",
         type=str,

@@ -69,7 +69,12 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         default=None,
         help="Checkpoint iteration to load, -1 = latest (overrides config).",
     )
-    g.add_argument("--headless", action="store_true", default=False, help="Run without a viewer.")
+    g.add_argument(
+        "--headless",
+        action="store_true",
+        default=False,
+        help="Run without a viewer (play.py writes the MP4 instead, as it does where there is no display).",
+    )
     g.add_argument("--num_envs", type=_positive_int, default=None, help="Number of parallel envs (overrides config).")
     g.add_argument("--seed", type=_seed_int, default=None, help="Random seed, -1 = random (overrides config).")
     g.add_argument("--max_iterations", type=_positive_int, default=None, help="Training iterations (overrides config).")
