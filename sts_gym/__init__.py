@@ -1,6 +1,6 @@
 """sts_gym: legged_gym-style humanoid whole-body skills on MuJoCo Warp + rsl-rl.
 
-`import sts_gym.envs` registers the tasks (kept out of this file so that light tools, e.g. the task registry or
+`import sts_gym.tasks` registers the tasks (kept out of this file so that light tools, e.g. the task registry or
 the metrics, do not pull in the simulator).
 """
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.base.terms import TaskConfigError
 from sts_gym.robots.g1 import PAPER_KV

@@ -1,4 +1,4 @@
-"""Paired comparison of two evaluations (sts_gym.eval.compare, compare_evals.py)."""
+"""Paired comparison of two evaluations (sts_gym.tasks.g1_sts.eval.compare, compare_evals.py)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from sts_gym.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
-from sts_gym.eval.result import SCHEMA
 from sts_gym.scripts.compare_evals import main as compare_main
+from sts_gym.tasks.g1_sts.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
+from sts_gym.tasks.g1_sts.eval.result import SCHEMA
 
 
 def _evaluation(

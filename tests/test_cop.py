@@ -4,7 +4,7 @@ import pytest
 import torch
 from sync_guard import forbid_host_sync
 
-from sts_gym.sts.cop import (
+from sts_gym.envs.mdp.cop import (
     capture_point,
     centre_of_pressure,
     point_in_support_polygon,

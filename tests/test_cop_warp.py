@@ -1,4 +1,4 @@
-"""The Warp support-hull centroid agrees with the torch reference in sts_gym.sts.cop."""
+"""The Warp support-hull centroid agrees with the torch reference in sts_gym.envs.mdp.cop."""
 
 import contextlib
 
@@ -12,9 +12,9 @@ wp.config.log_level = wp.LOG_WARNING
 from sync_guard import forbid_host_sync  # noqa: E402
 from test_cop import HEXAGON, LEFT, RIGHT, SQUARE, _batch, _shoelace  # noqa: E402
 
-from sts_gym.sts import cop_warp  # noqa: E402
-from sts_gym.sts.cop import support_hull_centroid  # noqa: E402
-from sts_gym.sts.cop_warp import support_hull_centroid_warp  # noqa: E402
+from sts_gym.envs.mdp import cop_warp  # noqa: E402
+from sts_gym.envs.mdp.cop import support_hull_centroid  # noqa: E402
+from sts_gym.envs.mdp.cop_warp import support_hull_centroid_warp  # noqa: E402
 
 ATOL = 1e-5
 

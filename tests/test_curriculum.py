@@ -1,4 +1,4 @@
-"""AssistCurriculum as levels of assist force, action bound and chair lanes (sts_gym/sts/curriculum.py)."""
+"""AssistCurriculum as levels of assist force, action bound and chair lanes (sts_gym/tasks/g1_sts/curriculum.py)."""
 
 import json
 import math
@@ -9,7 +9,7 @@ import pytest
 import torch
 from sync_guard import forbid_host_sync
 
-from sts_gym.sts.curriculum import AssistCurriculum, num_levels_for
+from sts_gym.tasks.g1_sts.curriculum import AssistCurriculum, num_levels_for
 
 GATE = 1.2706
 UP, DOWN = 1.30, 1.00  # head heights of a success / a failure

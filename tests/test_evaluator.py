@@ -13,19 +13,20 @@ import numpy as np
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym import STS_GYM_ROOT
-from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import EvalRequest, assign_poses, evaluate, recorded_path
-from sts_gym.eval.result import SCHEMA
-from sts_gym.eval.trials import Protocol, failure_causes, released_test_failures, released_tilt
+from sts_gym.envs.mdp import metrics
+from sts_gym.envs.mdp.cop import capture_point, point_in_support_polygon
+from sts_gym.eval.rollout import recorded_path
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.scripts.train import train
 from sts_gym.sim.mujoco_c import MujocoCSim
 from sts_gym.sim.warp import BatchedSim
-from sts_gym.sts.cop import capture_point, point_in_support_polygon
-from sts_gym.sts.poses.generator import save_library
-from sts_gym.sts.poses.library import read_library_file
+from sts_gym.tasks.g1_sts.eval.evaluator import EvalRequest, assign_poses, evaluate
+from sts_gym.tasks.g1_sts.eval.result import SCHEMA
+from sts_gym.tasks.g1_sts.eval.trials import Protocol, failure_causes, released_test_failures, released_tilt
+from sts_gym.tasks.g1_sts.poses.generator import save_library
+from sts_gym.tasks.g1_sts.poses.library import read_library_file
 from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.run_folders import get_load_path
@@ -352,7 +353,7 @@ def test_failure_causes_say_why_each_trial_is_not_a_success():
 def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_test():
     """Scripted states on a real env, 6 steps with a final window of 2: trial 0 stands, then its COM moves too fast
     in the last step; trial 1 stays below the gate, tilted, to the end."""
-    from sts_gym.eval.trials import TrialAccumulator
+    from sts_gym.tasks.g1_sts.eval.trials import TrialAccumulator
 
     env = _make_env("mujoco")
     p = Protocol(steps=6, final_window_s=0.04)
@@ -380,7 +381,7 @@ def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_t
 
 
 def test_the_markdown_says_why_the_failed_trials_fail():
-    from sts_gym.eval.result import EvalResult
+    from sts_gym.tasks.g1_sts.eval.result import EvalResult
 
     row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
     empty = torch.zeros(2)
@@ -444,7 +445,7 @@ def _seated_dof(r):
 
 
 def test_figures_of_a_rollout(traced, tmp_path, offscreen_gl):
-    from sts_gym.eval import figures
+    from sts_gym.tasks.g1_sts.eval import figures
 
     paths = figures.make_figures(traced, tmp_path, video=True, frames=3, video_seconds=0.2)
     for name in ("pitch_joints", "cop_locus", "stop_motion", "video"):
@@ -472,7 +473,7 @@ def test_t_stand_splits_into_the_wait_and_the_rise_with_the_joints_at_the_clip_w
     """A scripted head height and action per step on a real env: the rise starts once the head is rise_start_m above
     its seated start, the rising steps run from there up to the gate, and a joint counts when its action is at the
     clip."""
-    from sts_gym.eval.trials import TrialAccumulator
+    from sts_gym.tasks.g1_sts.eval.trials import TrialAccumulator
 
     env = _make_env("mujoco")
     p = Protocol(steps=10, rise_start_m=0.01)
@@ -507,7 +508,7 @@ def test_t_stand_splits_into_the_wait_and_the_rise_with_the_joints_at_the_clip_w
 
 
 def test_the_markdown_names_the_two_parts_of_t_stand_and_the_joints_mostly_at_the_clip():
-    from sts_gym.eval.result import EvalResult
+    from sts_gym.tasks.g1_sts.eval.result import EvalResult
 
     def row(start, rise):
         return {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0, "t_rise_start_s": start, "rise_s": rise}
@@ -565,7 +566,7 @@ def test_mujoco_c_sim_has_the_batched_sim_interface():
     import mujoco
 
     from sts_gym.sim.ids import geom_id
-    from sts_gym.sts.poses.library import default_model_path
+    from sts_gym.tasks.g1_sts.poses.library import default_model_path
 
     mjm = mujoco.MjModel.from_xml_path(str(default_model_path()))
     a, b = BatchedSim(mjm, 3, "cpu"), MujocoCSim(mjm, 3, "cpu", num_threads=2)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.terms import TaskConfigError
 from sts_gym.robots.foot_contacts import FootContactError, FootSpheres, load_with_foot_spheres, sole_heights
 from sts_gym.robots.g1 import G1, RELEASED_FOOT_SPHERES

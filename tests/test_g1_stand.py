@@ -12,14 +12,14 @@ from pathlib import Path
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid, UnsupportedEvaluationOption
-from sts_gym.envs.g1.g1_stand import PushCurriculum
-from sts_gym.eval.push_sweep import SCHEMA as PUSH_SCHEMA
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.tasks.g1_stand.g1_stand import PushCurriculum
+from sts_gym.tasks.g1_stand.push_sweep import SCHEMA as PUSH_SCHEMA
 from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.run_folders import get_load_path

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
-from sts_gym.envs.g1.g1_sts_config import G1StsCfg
+import sts_gym.tasks  # noqa: F401
 from sts_gym.sim.ids import sensor_slice
+from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg
 from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry

@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from sts_gym.eval.metrics import (
+from sts_gym.envs.mdp.metrics import (
     action_jitter,
     balanced_success,
     capture_point_inside_fraction,

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from sts_gym.sts import constants
-from sts_gym.sts.poses import generator, library, randomise, worker
+from sts_gym.tasks.g1_sts import constants
+from sts_gym.tasks.g1_sts.poses import generator, library, randomise, worker
 
 H_STAND = 1.3236
 PAPER_TOTAL = 29_260
@@ -265,9 +265,9 @@ def test_the_sampler_imports_no_generator_code():
     """What the env imports at run time pulls in neither mink nor the generator's modules."""
     root = str(Path(__file__).resolve().parents[1])  # this checkout's sts_gym, not an installed one
     code = (
-        f"import sys; sys.path.insert(0, {root!r}); import sts_gym.sts.poses.library; "
+        f"import sys; sys.path.insert(0, {root!r}); import sts_gym.tasks.g1_sts.poses.library; "
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mink', 'qpsolvers', 'daqp') "
-        "or m.startswith('sts_gym.sts.poses.') and m != 'sts_gym.sts.poses.library'))"
+        "or m.startswith('sts_gym.tasks.g1_sts.poses.') and m != 'sts_gym.tasks.g1_sts.poses.library'))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

@@ -8,8 +8,8 @@ import re
 import mujoco
 import pytest
 
-from sts_gym.sts import constants
-from sts_gym.sts.poses import generator, library
+from sts_gym.tasks.g1_sts import constants
+from sts_gym.tasks.g1_sts.poses import generator, library
 
 
 @pytest.fixture(scope="module")

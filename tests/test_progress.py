@@ -9,10 +9,10 @@ import subprocess
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
-from sts_gym.eval.trials import Protocol, run_trials
+import sts_gym.tasks  # noqa: F401
 from sts_gym.scripts import benchmark
 from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.tasks.g1_sts.eval.trials import Protocol, run_trials
 from sts_gym.utils import progress
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.policy_io import shipped_checkpoint

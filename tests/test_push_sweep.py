@@ -9,9 +9,10 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
-from sts_gym.eval.push_sweep import (
+from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.tasks.g1_stand.push_sweep import (
     DEFAULT_FORCES,
     PushSweepError,
     PushSweepRequest,
@@ -21,7 +22,6 @@ from sts_gym.eval.push_sweep import (
     max_force_survived,
     summarise,
 )
-from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.utils.task_registry import task_registry
 
 
@@ -185,7 +185,7 @@ def test_evaluate_rejects_a_task_with_neither_chairs_nor_pushes(tmp_path, capsys
 
 
 def test_the_push_sweep_api_rejects_a_task_without_pushes(tmp_path):
-    from sts_gym.eval.push_sweep import push_sweep
+    from sts_gym.tasks.g1_stand.push_sweep import push_sweep
 
     ckpt = tmp_path / "model_0.pt"
     ckpt.write_bytes(b"")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
 

@@ -12,12 +12,12 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.base.humanoid_config import HumanoidCfg
 from sts_gym.envs.base.rewards import RewardTerm, RewardTermError, bind_reward_terms
-from sts_gym.envs.g1.g1_sts import G1Sts
-from sts_gym.envs.g1.g1_sts_config import G1StsCfg
+from sts_gym.tasks.g1_sts.g1_sts import G1Sts
+from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main
@@ -259,8 +259,8 @@ def test_the_shipped_chunk_resumes_with_its_curriculum(tmp_path):
 
 def test_a_new_task_is_a_config_subclass_an_env_subclass_and_one_register_call(tmp_path):
     from sts_gym.envs.base.rewards import RewardTerm
-    from sts_gym.envs.g1.g1_sts import G1Sts
-    from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsCfgPPO
+    from sts_gym.tasks.g1_sts.g1_sts import G1Sts
+    from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg, G1StsCfgPPO
 
     class UprightCfg(G1StsCfg):
         class rewards(G1StsCfg.rewards):

@@ -18,7 +18,7 @@ from sts_gym.robots.self_collision import (
     touching_pairs,
 )
 from sts_gym.sim import SimOptions, make_sim
-from sts_gym.sts.poses.library import default_library_path, read_library_file
+from sts_gym.tasks.g1_sts.poses.library import default_library_path, read_library_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "resources" / "robots" / "g1" / "scene_sts.xml"

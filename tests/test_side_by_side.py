@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.scripts import side_by_side
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.overrides import ConfigOverrideError, update_cfg_from_args

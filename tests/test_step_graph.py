@@ -20,7 +20,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.step_graph import HostStateChangedInCapture, StateBinding, StepGraph, state_owners
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
@@ -259,8 +259,8 @@ def test_no_host_data_enters_the_step(task, off_terms_on):
     capture on CUDA refuses a host-to-device copy (the first GPU run of the captured step failed on
     `xquat[:, self.foot_bodies]` with a list of body ids) and any read back; and it reads none of the host part's
     attributes (the step counter), whose value a graph would keep from the capture."""
-    from sts_gym.eval.push_sweep import PUSH_OPTION, PushTrials
-    from sts_gym.eval.trials import Protocol, TrialAccumulator
+    from sts_gym.tasks.g1_stand.push_sweep import PUSH_OPTION, PushTrials
+    from sts_gym.tasks.g1_sts.eval.trials import Protocol, TrialAccumulator
 
     env = make_env(task, off_terms_on=off_terms_on)
     env.set_evaluation_mode()
@@ -306,8 +306,8 @@ def test_on_the_cpu_and_on_mujoco_c_the_step_is_eager(backend):
 def test_the_evaluators_recorders_can_run_inside_the_captured_step(task):
     """The trial recorder (with traces) and the push-sweep recorder, as step observers: recording changes no plain
     attribute and, kept in place, records the same numbers as eagerly."""
-    from sts_gym.eval.push_sweep import PushTrials
-    from sts_gym.eval.trials import Protocol, TrialAccumulator
+    from sts_gym.tasks.g1_stand.push_sweep import PushTrials
+    from sts_gym.tasks.g1_sts.eval.trials import Protocol, TrialAccumulator
 
     def recorder(env):
         if task == "g1_stand":
@@ -499,7 +499,7 @@ def test_training_on_graph_outputs_overwritten_in_place_learns_the_same_policy()
 
 
 def test_evaluations_say_how_the_env_stepped():
-    from sts_gym.eval.evaluator import env_step_mode
+    from sts_gym.eval.rollout import env_step_mode
 
     assert env_step_mode(SimpleNamespace(step_graph=None)) == "eager"
     assert env_step_mode(SimpleNamespace(step_graph=SimpleNamespace(failure="", captures=0))) == "eager"

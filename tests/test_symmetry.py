@@ -1,4 +1,4 @@
-"""rsl-rl's symmetry augmentation for g1_sts (sts_gym/envs/g1/g1_sts_symmetry.py): mirroring twice is the
+"""rsl-rl's symmetry augmentation for g1_sts (sts_gym/tasks/g1_sts/symmetry.py): mirroring twice is the
 identity, a mirrored state gives the mirrored observation, the model checks catch a wrong description, and a PPO
 update with augmentation and mirror loss runs. MuJoCo C on the CPU, 2 worlds."""
 
@@ -12,7 +12,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.symmetry import (
     HUMANOID_MIRROR_RULES,
     MirrorRuleError,
@@ -20,9 +20,9 @@ from sts_gym.envs.base.symmetry import (
     joint_mirror,
     site_mirror,
 )
-from sts_gym.envs.g1.g1_sts_symmetry import G1_STS_MIRROR_RULES, mirror_g1_sts
 from sts_gym.robots.robot import MirrorPair
 from sts_gym.sim.mujoco_c import MujocoCSim
+from sts_gym.tasks.g1_sts.symmetry import G1_STS_MIRROR_RULES, mirror_g1_sts
 from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.task_registry import task_registry
@@ -32,7 +32,7 @@ ALGORITHM_SYMMETRY = {
     "use_data_augmentation": True,
     "use_mirror_loss": True,
     "mirror_loss_coeff": 0.1,
-    "data_augmentation_func": "sts_gym.envs.g1.g1_sts_symmetry:mirror_g1_sts",
+    "data_augmentation_func": "sts_gym.tasks.g1_sts.symmetry:mirror_g1_sts",
 }
 
 

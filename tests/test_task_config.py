@@ -8,14 +8,14 @@ import dataclasses
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.base.humanoid_config import HumanoidCfg
 from sts_gym.envs.base.rewards import RewardTerm
 from sts_gym.envs.base.terms import REQUIRED_ROBOT_FIELDS, TaskConfigError, TerminationTerm
-from sts_gym.envs.g1.g1_sts_config import G1StsCfg, G1StsUnitreeCfg
 from sts_gym.robots import HumanoidRobot
 from sts_gym.robots.g1 import G1, G1_UNITREE, PAPER_KV, UNITREE_KD, UNITREE_KP
+from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg, G1StsUnitreeCfg
 from sts_gym.utils import math as qmath
 from sts_gym.utils.cli import get_args
 from sts_gym.utils.errors import UserError

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym import STS_GYM_ROOT
-from sts_gym.eval.evaluator import Protocol, evaluate
+from sts_gym.tasks.g1_sts.eval.evaluator import Protocol, evaluate
 from sts_gym.utils.actuation import action_scales
 from sts_gym.utils.task_registry import task_registry, write_run_configs
 from sts_gym.utils.trained_config import trained_config_differences, warn_if_trained_differently

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import sts_gym.envs  # noqa: F401
+import sts_gym.tasks  # noqa: F401
 from sts_gym.scripts import make_pose_library
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script

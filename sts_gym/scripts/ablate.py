@@ -19,9 +19,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import sts_gym.envs  # noqa: F401  (registers the tasks)
-from sts_gym.eval import metrics
-from sts_gym.eval.evaluator import (
+import sts_gym.tasks  # noqa: F401  (registers the tasks)
+from sts_gym.envs.mdp import metrics
+from sts_gym.tasks.g1_sts.eval.evaluator import (
     add_protocol_args,
     check_lanes_exist,
     check_protocol_args,

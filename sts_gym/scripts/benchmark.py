@@ -140,7 +140,7 @@ def stage_op_counts(env, actions: torch.Tensor, steps: int) -> dict[str, float]:
 
 
 def _make_env(num_envs: int, device: str, capture: bool, seed: int | None = None):
-    import sts_gym.envs  # noqa: F401
+    import sts_gym.tasks  # noqa: F401
     from sts_gym.utils.cli import get_args
     from sts_gym.utils.task_registry import task_registry
 

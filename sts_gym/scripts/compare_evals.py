@@ -1,4 +1,4 @@
-"""Compare two sit-to-stand evaluations of the same trials, paired trial by trial (sts_gym.eval.compare).
+"""Compare two sit-to-stand evaluations of the same trials, paired trial by trial (sts_gym.tasks.g1_sts.eval.compare).
 
     python sts_gym/scripts/compare_evals.py A/evaluation_mujoco.json B/evaluation_mujoco.json
     python sts_gym/scripts/compare_evals.py run/evaluation/evaluation.json run/evaluation/evaluation_mujoco.json
@@ -18,8 +18,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sts_gym.eval.compare import Comparison, NotComparable, compare, load_evaluation
-from sts_gym.eval.result import write_report
+from sts_gym.tasks.g1_sts.eval.compare import Comparison, NotComparable, compare, load_evaluation
+from sts_gym.tasks.g1_sts.eval.result import write_report
 
 
 def report_stem(out: Path) -> str:

@@ -15,9 +15,9 @@ overall figures, every trial, timings) and <out>/evaluation.md; --figures adds p
 stop_motion.png and rollout.mp4 of a representative trial. --beta-max runs the same trials at another action bound
 (off the protocol: the files say so and get a _beta_<value> suffix, so the protocol's are never overwritten).
 
-Push sweep (sts_gym.eval.push_sweep): the forces of --forces (default 0, 25, ..., 300 N) x --resets trials (50 per
-force on CUDA, 4 on CPU) as one batch, each env pushed with its own fixed force at the task's push intervals, the
-policy's mean action, no observation noise, --seconds (default: the task's 10 s episode). Writes
+Push sweep (sts_gym.tasks.g1_stand.push_sweep): the forces of --forces (default 0, 25, ..., 300 N) x --resets trials
+(50 per force on CUDA, 4 on CPU) as one batch, each env pushed with its own fixed force at the task's push intervals,
+the policy's mean action, no observation noise, --seconds (default: the task's 10 s episode). Writes
 <out>/evaluation_push.json (per force: trials, survival %, mean time to fall; max_force_survived_90 and _50; every
 trial: force, survived, fall time, pushes, max tilt) and <out>/evaluation_push.md (the table).
 
@@ -44,17 +44,9 @@ from sts_gym.utils.render import require_offscreen_gl, select_gl_backend
 
 select_gl_backend()  # must precede the first `import mujoco`
 
-import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
-from sts_gym.eval.evaluator import (  # noqa: E402
-    add_protocol_args,
-    check_lanes_exist,
-    check_protocol_args,
-    default_resets,
-    evaluate,
-    protocol_from_args,
-    recorded_path,
-)
-from sts_gym.eval.push_sweep import (  # noqa: E402
+import sts_gym.tasks  # noqa: E402,F401  (registers the tasks)
+from sts_gym.eval.rollout import recorded_path  # noqa: E402
+from sts_gym.tasks.g1_stand.push_sweep import (  # noqa: E402
     DEFAULT_CPU_RESETS,
     DEFAULT_FORCES,
     PUSH_OPTION,
@@ -62,8 +54,16 @@ from sts_gym.eval.push_sweep import (  # noqa: E402
     check_seconds,
     push_sweep,
 )
-from sts_gym.eval.result import write_report, write_result  # noqa: E402
-from sts_gym.eval.trials import Protocol  # noqa: E402
+from sts_gym.tasks.g1_sts.eval.evaluator import (  # noqa: E402
+    add_protocol_args,
+    check_lanes_exist,
+    check_protocol_args,
+    default_resets,
+    evaluate,
+    protocol_from_args,
+)
+from sts_gym.tasks.g1_sts.eval.result import write_report, write_result  # noqa: E402
+from sts_gym.tasks.g1_sts.eval.trials import Protocol  # noqa: E402
 from sts_gym.utils.checkpoints import file_sha256  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.errors import UserError  # noqa: E402
@@ -281,7 +281,7 @@ def sit_to_stand(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     )
     files: dict = {}
     if args.figures:
-        from sts_gym.eval.figures import make_figures
+        from sts_gym.tasks.g1_sts.eval.figures import make_figures
 
         figs = make_figures(result, out / f"{stem}_figures", video=not args.no_video)
         result.meta["figures"] = figs

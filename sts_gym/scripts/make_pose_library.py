@@ -20,8 +20,8 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from sts_gym.sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS
-from sts_gym.sts.poses import generator, library
+from sts_gym.tasks.g1_sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS
+from sts_gym.tasks.g1_sts.poses import generator, library
 from sts_gym.utils.cli import exit_on_user_error
 from sts_gym.utils.errors import UserError
 

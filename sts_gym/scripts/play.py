@@ -26,10 +26,10 @@ select_gl_backend()  # must precede the first `import mujoco`
 
 import torch  # noqa: E402
 
-import sts_gym.envs  # noqa: E402,F401  (registers the tasks)
+import sts_gym.tasks  # noqa: E402,F401  (registers the tasks)
 from sts_gym import STS_GYM_ROOT  # noqa: E402
 from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
-from sts_gym.sts.poses.library import library_lanes  # noqa: E402
+from sts_gym.tasks.g1_sts.poses.library import library_lanes  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.overrides import apply_overrides  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402

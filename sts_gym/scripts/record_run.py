@@ -1,4 +1,5 @@
-"""Add a from-scratch run to the record of the recipe (sts_gym.eval.reproducibility), judged on its final checkpoint.
+"""Add a from-scratch run to the record of the recipe (sts_gym.tasks.g1_sts.eval.reproducibility), judged on its
+final checkpoint.
 
     python sts_gym/scripts/record_run.py logs/g1_sts/<run> --evaluations <fresh draws>/evaluation*.json \\
         --c-evaluation <one draw>/evaluation_mujoco.json --card "NVIDIA H100 80GB HBM3" --commit <sha> \\
@@ -17,7 +18,7 @@ import json
 from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.eval.reproducibility import RecordError, add_entry, run_entry
+from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError, add_entry, run_entry
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     if len({n for n, _ in specs}) != len(specs):
         parser.error("variant names must be distinct")
     if args.experiment is None:
-        import sts_gym.envs  # noqa: F401  (registers the tasks)
+        import sts_gym.tasks  # noqa: F401  (registers the tasks)
         from sts_gym.utils.task_registry import task_registry
 
         args.experiment = task_registry.get_cfgs(args.task)[1].runner.experiment_name

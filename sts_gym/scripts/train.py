@@ -17,7 +17,7 @@ import copy
 from pathlib import Path
 from typing import Any
 
-import sts_gym.envs  # noqa: F401  (registers the tasks)
+import sts_gym.tasks  # noqa: F401  (registers the tasks)
 from sts_gym.utils.checkpoints import read_checkpoint
 from sts_gym.utils.cli import add_common_args, add_training_args, exit_on_user_error
 from sts_gym.utils.distributed import is_main_process

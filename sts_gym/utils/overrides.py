@@ -147,7 +147,7 @@ def _backends() -> tuple[str, ...]:
 
 
 def _curriculum_modes() -> tuple[str, ...]:
-    from sts_gym.sts.curriculum import MODES
+    from sts_gym.tasks.g1_sts.curriculum import MODES
 
     return tuple(MODES)
 

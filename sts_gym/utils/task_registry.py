@@ -156,7 +156,7 @@ class TaskRegistry:
         if name not in self.task_classes:
             raise UnknownTaskError(
                 f"unknown --task {name!r}; registered tasks: {', '.join(self.task_names) or 'none'} (a task of your "
-                "own is registered when the module that registers it is imported, e.g. `import sts_gym.envs`)"
+                "own is registered when the module that registers it is imported, e.g. `import sts_gym.tasks`)"
             )
 
     def get_task_class(self, name: str) -> type:

@@ -28,7 +28,7 @@ from sts_gym.robots.self_collision import (  # noqa: E402
     random_joint_configurations,
     robot_contacts,
 )
-from sts_gym.sts.poses.library import default_library_path, read_library_file  # noqa: E402
+from sts_gym.tasks.g1_sts.poses.library import default_library_path, read_library_file  # noqa: E402
 
 
 def released_model_with_hands(path: Path) -> mujoco.MjModel:

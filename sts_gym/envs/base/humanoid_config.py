@@ -152,7 +152,7 @@ class HumanoidCfgPPO(BaseConfig):
         desired_kl = 0.01
         # rsl-rl's symmetry extension, off: None. Declared so that --set train.algorithm.symmetry_cfg={...} has a
         # field to set (a dict of use_data_augmentation, use_mirror_loss, mirror_loss_coeff and
-        # data_augmentation_func, e.g. "sts_gym.envs.g1.g1_sts_symmetry:mirror_g1_sts" for g1_sts).
+        # data_augmentation_func, e.g. "sts_gym.tasks.g1_sts.symmetry:mirror_g1_sts" for g1_sts).
         symmetry_cfg: dict | None = None
 
     class actor:

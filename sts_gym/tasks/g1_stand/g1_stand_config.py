@@ -9,8 +9,8 @@ from __future__ import annotations
 from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
 from sts_gym.envs.base.rewards import RewardTerm
 from sts_gym.envs.base.terms import TerminationTerm
-from sts_gym.envs.g1.g1_sts_config import G1StsCfg
 from sts_gym.robots.g1 import G1
+from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg
 
 
 class G1StandCfg(HumanoidCfg):

@@ -2,7 +2,7 @@
 
 Paper Sec. 2.2 ("Randomisation"): joint-space noise on a contact-rich seated pose either clips through the chair
 or has to be tiny, so the initial seated states are produced by whole-body inverse kinematics (mink) over the
-randomised DOFs (:mod:`~sts_gym.sts.poses.randomise`)
+randomised DOFs (:mod:`~sts_gym.tasks.g1_sts.poses.randomise`)
 
 * the seat height (a small jitter inside each of the eight chair lanes),
 * the pelvis position along the seat plane (x, small y), the pelvis pitch and the torso pitch,
@@ -11,17 +11,17 @@ randomised DOFs (:mod:`~sts_gym.sts.poses.randomise`)
 with the arms randomised in joint space (free of the seat, the thighs and the body). Each seated pose is paired
 with a standing reference of the same stance (same foot placements, upright, knees nearly straight). Every stored
 pose is checked with MuJoCo (C) before it is kept: penetration, contacts, self-collision, joint ranges and, for
-seated poses, a 0.5 s settle under the PD hold (see :class:`~sts_gym.sts.poses.worker.PoseWorker`).
+seated poses, a 0.5 s settle under the PD hold (see :class:`~sts_gym.tasks.g1_sts.poses.worker.PoseWorker`).
 
-Lane 0 is fitted to our model (:func:`~sts_gym.sts.poses.randomise.fit_lane0_seat_height`): the seat top at which
-the robot sits deep, pelvis on the seat, hip-knee line horizontal, shins vertical and feet flat. The other lanes
+Lane 0 is fitted to our model (:func:`~sts_gym.tasks.g1_sts.poses.randomise.fit_lane0_seat_height`): the seat top at
+which the robot sits deep, pelvis on the seat, hip-knee line horizontal, shins vertical and feet flat. The other lanes
 sit at the paper's offsets above it (figures: ``paper_chair_lanes.offsets_above_lane0_m``).
 
 Regenerate the shipped library (deterministic from the seed, whatever the worker count)::
 
     python sts_gym/scripts/make_pose_library.py --force    # ~29.3k poses, 2 workers, over the shipped file
 
-The env reads it with :class:`~sts_gym.sts.poses.library.PoseLibrary`.
+The env reads it with :class:`~sts_gym.tasks.g1_sts.poses.library.PoseLibrary`.
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE, H_STAND, LANE0_SEAT_TOP, LANE_OFFSETS
-from sts_gym.sts.poses.library import GENERATOR_VERSION, LIBRARY_FORMAT, load_model, model_fingerprint
-from sts_gym.sts.poses.randomise import sample_params
-from sts_gym.sts.poses.worker import (
+from sts_gym.tasks.g1_sts.constants import FEASIBLE_SEAT_RANGE, H_STAND, LANE0_SEAT_TOP, LANE_OFFSETS
+from sts_gym.tasks.g1_sts.poses.library import GENERATOR_VERSION, LIBRARY_FORMAT, load_model, model_fingerprint
+from sts_gym.tasks.g1_sts.poses.randomise import sample_params
+from sts_gym.tasks.g1_sts.poses.worker import (
     IK_TOL,
     MAX_PENETRATION,
     MIN_FOOT_GEOMS,

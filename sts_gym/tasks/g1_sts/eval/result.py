@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from sts_gym.eval import metrics
-from sts_gym.eval.trials import (
+from sts_gym.envs.mdp import metrics
+from sts_gym.tasks.g1_sts.eval.trials import (
     BALANCE_PARTS,
     FAILURE_CAUSES,
     FELL_AFTER_GATE,

@@ -5,5 +5,5 @@
 - ``worker``: one process's mink IK and MuJoCo validation of a candidate pose.
 - ``randomise``: the lane-0 seat fit and the paper's randomised DOFs.
 
-Nothing is imported here, so that the env's ``import sts_gym.sts.poses.library`` pulls in no generator code.
+Nothing is imported here, so that the env's ``import sts_gym.tasks.g1_sts.poses.library`` pulls in no generator code.
 """

@@ -13,7 +13,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sts_gym.sts.poses.library import load_model
+from sts_gym.tasks.g1_sts.poses.library import load_model
 
 __all__ = [
     "FOOT_DX",

@@ -6,7 +6,7 @@ from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
 from sts_gym.envs.base.rewards import RewardTerm
 from sts_gym.envs.base.terms import TerminationTerm
 from sts_gym.robots.g1 import G1, G1_UNITREE
-from sts_gym.sts.constants import H_STAND
+from sts_gym.tasks.g1_sts.constants import H_STAND
 
 
 class G1StsCfg(HumanoidCfg):
@@ -88,7 +88,7 @@ class G1StsCfg(HumanoidCfg):
         ramp_out_after_standing_s: float | None = 1.0
 
     class curriculum:
-        """Table 1 and the behavioural gate of Sec. 2.2, as levels (sts_gym/sts/curriculum.py)."""
+        """Table 1 and the behavioural gate of Sec. 2.2, as levels (sts_gym/tasks/g1_sts/curriculum.py)."""
 
         # per_env: each env one level up after an episode that passes the gate, one down after a fall or a finish
         # below it. global: the paper's single gate, its window scaled with the population, able to fall back.
@@ -193,7 +193,7 @@ class G1StsCfg(HumanoidCfg):
         nconmax = 48
         njmax = 256
         # The support-hull centroid as one Warp kernel launch instead of ~190 small torch ops per step
-        # (sts_gym/sts/cop_warp.py; identical results, tests/test_cop_warp.py). False: the torch reference.
+        # (sts_gym/envs/mdp/cop_warp.py; identical results, tests/test_cop_warp.py). False: the torch reference.
         fused_support_hull = True
 
     ablations = ("rise_frac_off", "cop_off", "schedule_off", "omega_off")

@@ -1,7 +1,7 @@
 """g1_sts's mirror rules and rsl-rl's data augmentation function for it (off unless the train config asks):
 
     --set "train.algorithm.symmetry_cfg={'use_data_augmentation': True, 'use_mirror_loss': False,
-           'mirror_loss_coeff': 0.0, 'data_augmentation_func': 'sts_gym.envs.g1.g1_sts_symmetry:mirror_g1_sts'}"
+           'mirror_loss_coeff': 0.0, 'data_augmentation_func': 'sts_gym.tasks.g1_sts.symmetry:mirror_g1_sts'}"
 
 The policy's 97-D vector mirrors by Humanoid's rules (sts_gym/envs/base/symmetry.py); the critic's extras by the
 rules below.

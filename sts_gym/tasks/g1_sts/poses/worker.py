@@ -14,8 +14,8 @@ import mujoco
 import numpy as np
 
 from sts_gym.robots.self_collision import robot_self_collides
-from sts_gym.sts.poses.library import load_model
-from sts_gym.sts.poses.randomise import (
+from sts_gym.tasks.g1_sts.poses.library import load_model
+from sts_gym.tasks.g1_sts.poses.randomise import (
     FOOT_DX,
     SPHERE_X_DEEP,
     SPHERE_X_FRONT,

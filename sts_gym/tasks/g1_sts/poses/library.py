@@ -1,7 +1,7 @@
 """The pose library at run time: read, validate and fingerprint a library file, and sample poses on the device.
 
 What the env needs and nothing more (no mink, no IK, no multiprocessing: those are the generator's,
-:mod:`sts_gym.sts.poses.generator`)::
+:mod:`sts_gym.tasks.g1_sts.poses.generator`)::
 
     lib = PoseLibrary.load(default_library_path(), mjm, device="cuda")
     idx = lib.sample(lanes)                                  # (N,) pose indices, on device
@@ -23,7 +23,7 @@ import torch
 
 import sts_gym.utils.quiet_mujoco  # noqa: F401  (no MUJOCO_LOG.TXT in the working folder)
 from sts_gym import STS_GYM_ROOT
-from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE, H_STAND
+from sts_gym.tasks.g1_sts.constants import FEASIBLE_SEAT_RANGE, H_STAND
 from sts_gym.utils.errors import UserError
 
 __all__ = [

@@ -21,8 +21,15 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from sts_gym.eval.evaluator import RolloutRequest, build_rollout_env, load_checkpoint, on_cuda, rollout_cfgs, run_meta
-from sts_gym.eval.trials import roll_out
+from sts_gym.eval.rollout import (
+    RolloutRequest,
+    build_rollout_env,
+    load_checkpoint,
+    on_cuda,
+    roll_out,
+    rollout_cfgs,
+    run_meta,
+)
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.task_registry import task_registry
 
@@ -259,7 +266,7 @@ def push_sweep(
         early_exit: stop stepping once every trial has fallen (checked every 50 steps).
         progress: a bar of the rollout's steps (None: only when stdout is a terminal).
     """
-    import sts_gym.envs  # noqa: F401  (registers the tasks)
+    import sts_gym.tasks  # noqa: F401  (registers the tasks)
 
     started = time.perf_counter()
     check_push_task(task)

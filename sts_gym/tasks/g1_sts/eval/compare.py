@@ -20,8 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from sts_gym.eval.result import SCHEMA
-from sts_gym.eval.trials import FAILURE_CAUSES, FELL_AFTER_GATE, FELL_BEFORE_GATE, NEVER_REACHED_GATE, UNBALANCED
+from sts_gym.tasks.g1_sts.eval.result import SCHEMA
+from sts_gym.tasks.g1_sts.eval.trials import (
+    FAILURE_CAUSES,
+    FELL_AFTER_GATE,
+    FELL_BEFORE_GATE,
+    NEVER_REACHED_GATE,
+    UNBALANCED,
+)
 
 OUTCOMES = ("stood", "fell", "neither")
 

@@ -5,11 +5,12 @@
    trials start in (the task's pose library, or the IK generator for `seat_heights`), one env per trial.
 3. `load_policy`: the checkpoint's deterministic policy and curriculum state.
 4. `place_trials`, `run_timed_trials`: a fixed seated pose per trial, then the batched rollout of
-   `sts_gym.eval.trials` (which defines the per-trial figures).
-5. `make_report`: the `EvalResult` (`sts_gym.eval.result`), which `write_result` writes as evaluation.json/.md.
+   `sts_gym.tasks.g1_sts.eval.trials` (which defines the per-trial figures).
+5. `make_report`: the `EvalResult` (`sts_gym.tasks.g1_sts.eval.result`), which `write_result` writes as
+   evaluation.json/.md.
 
 `RolloutRequest`, `rollout_cfgs`, `build_rollout_env` and `load_checkpoint` are the protocol-free part of steps
-1-3, which the push sweep (`sts_gym.eval.push_sweep`) shares.
+1-3, which the push sweep (`sts_gym.tasks.g1_stand.push_sweep`) shares.
 """
 
 from __future__ import annotations
@@ -26,20 +27,26 @@ import torch
 from torch import Tensor
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.eval import metrics
-from sts_gym.eval.result import EvalResult
-from sts_gym.eval.trials import Protocol, TrialAccumulator, released_test_failures, run_trials
-from sts_gym.sim import BACKENDS as SIM_BACKENDS
-from sts_gym.sts.constants import FEASIBLE_SEAT_RANGE
-from sts_gym.sts.poses.generator import generate
-from sts_gym.sts.poses.library import PoseLibrary, library_lanes
-from sts_gym.utils.checkpoints import file_sha256
+from sts_gym.envs.mdp import metrics
+from sts_gym.eval.rollout import (
+    BACKENDS,
+    EvaluationRequestError,
+    RolloutRequest,
+    build_rollout_env,
+    load_checkpoint,
+    on_cuda,
+    rollout_cfgs,
+    run_meta,
+)
+from sts_gym.tasks.g1_sts.constants import FEASIBLE_SEAT_RANGE
+from sts_gym.tasks.g1_sts.eval.result import EvalResult
+from sts_gym.tasks.g1_sts.eval.trials import Protocol, TrialAccumulator, released_test_failures, run_trials
+from sts_gym.tasks.g1_sts.poses.generator import generate
+from sts_gym.tasks.g1_sts.poses.library import PoseLibrary, library_lanes
 from sts_gym.utils.devices import resolve_device
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
-from sts_gym.utils.seeding import MAX_SEED, random_seed
 from sts_gym.utils.task_registry import task_registry
-from sts_gym.utils.trained_config import warn_if_trained_differently
 
 NOTES = (
     "Energy integrates |tau . qdot| once per control step (applied actuator force from the forward pass at the start "
@@ -126,50 +133,14 @@ def library_for_seat_heights(
 # The evaluation, step by step: check the request, build the env, load the policy, run the trials, report
 # ==============================================================================================================
 
-BACKENDS = tuple(SIM_BACKENDS)  # the simulators `sts_gym.sim.make_sim` builds (the env calls it)
 TRACE_MODES = ("none", "lanes", "all")
-
-
-class EvaluationRequestError(UserError, ValueError):
-    """An evaluation asked for with arguments it cannot run with (too many lanes, no resets, an unknown backend)."""
-
-
-@dataclass
-class RolloutRequest:
-    """What every evaluation rollout of a checkpoint takes (the sit-to-stand protocol's, the push sweep's), checked
-    on construction; `device` becomes a concrete device and a `seed` of -1 a drawn one."""
-
-    checkpoint: Path
-    task: str = "g1_sts"
-    resets: int = 50
-    backend: str = "warp"
-    device: str | None = None
-    seed: int = 1
-    overrides: list[str] = field(default_factory=list)
-    progress: bool | None = None
-    # Robot fields the checkpoint's saved env config has otherwise than the rollout's (`rollout_cfgs` fills it in;
-    # utils/trained_config.py); [] when they match.
-    trained_config_differences: list[dict] = field(default_factory=list, init=False)
-
-    def __post_init__(self) -> None:
-        if self.resets < 1:
-            raise EvaluationRequestError(f"resets must be >= 1, got {self.resets}")
-        if self.backend not in BACKENDS:
-            raise EvaluationRequestError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {self.backend!r}")
-        self.checkpoint = Path(self.checkpoint)
-        if not self.checkpoint.is_file():
-            raise FileNotFoundError(f"checkpoint not found: {self.checkpoint}")
-        self.seed = random_seed() if self.seed == -1 else int(self.seed)
-        if not 0 <= self.seed <= MAX_SEED:
-            raise EvaluationRequestError(f"seed must be -1 (random) or in [0, {MAX_SEED}], got {self.seed}")
-        self.device = resolve_device(self.device)
-        self.overrides = list(self.overrides)
 
 
 @dataclass
 class EvalRequest(RolloutRequest):
     """`evaluate`'s arguments, checked on construction (one seed for the env, the pose draw and the generator)."""
 
+    task: str = "g1_sts"
     lanes: int | None = None
     seat_heights: list[float] | None = None
     protocol: Protocol = field(default_factory=Protocol)
@@ -210,17 +181,6 @@ def check_sit_to_stand_task(task: str) -> None:
             f"evaluate.py runs the sit-to-stand protocol (chair lanes, seated starts) and task {task!r} "
             f"({task_class.__name__}) has no chairs; roll it out with play.py --task={task} instead"
         )
-
-
-def rollout_cfgs(request: RolloutRequest) -> tuple[Any, Any]:
-    """The task's `(env_cfg, train_cfg)` for an evaluation rollout: the `--set` overrides, the backend, no
-    observation noise (the caller sets the episode length, `build_rollout_env` the batch size)."""
-    env_cfg, train_cfg = task_registry.get_cfgs(request.task)
-    apply_overrides(env_cfg, train_cfg, request.overrides)
-    env_cfg.sim.backend = request.backend
-    env_cfg.noise.add_noise = False
-    request.trained_config_differences = warn_if_trained_differently(request.checkpoint, env_cfg, "evaluate")
-    return env_cfg, train_cfg
 
 
 def evaluation_cfgs(request: EvalRequest) -> tuple[Any, Any]:
@@ -272,13 +232,6 @@ def check_lanes_exist(task: str, lanes: int | None, overrides: list[str]) -> Non
         raise EvaluationRequestError(f"--lanes must be in 1..{available} (the pose library's lanes), got {lanes}")
 
 
-def build_rollout_env(request: RolloutRequest, env_cfg: Any, num_envs: int) -> Any:
-    """The task's env with `num_envs` worlds (one per trial), headless, seeded with the request's seed."""
-    env_cfg.env.num_envs = num_envs
-    env_cfg.seed = request.seed
-    return task_registry.build_env(request.task, env_cfg, request.device, headless=True)
-
-
 def build_eval_env(request: EvalRequest, env_cfg: Any, num_lanes: int) -> Any:
     """`build_rollout_env` with one world per trial: `num_lanes` x `resets`."""
     return build_rollout_env(request, env_cfg, num_lanes * request.resets)
@@ -293,15 +246,6 @@ class LoadedPolicy:
     beta_max: float  # the action bound the evaluation runs at
     f_max_in_checkpoint: float
     curriculum_state_in_checkpoint: bool
-
-
-def load_checkpoint(env: Any, train_cfg: Any, checkpoint: Path) -> tuple[Callable[[Any], Tensor], int, dict]:
-    """Load `checkpoint` into a runner over `env` (the env's saved state too, when the checkpoint holds it):
-    the policy's mean action (observations -> actions), the checkpoint's iteration and the saved infos."""
-    runner = task_registry.build_runner(env, train_cfg)
-    infos = runner.load(str(checkpoint), map_location=env.device) or {}
-    iteration = int(getattr(runner, "current_learning_iteration", -1))
-    return runner.get_inference_policy(env.device), iteration, infos
 
 
 def load_policy(env: Any, train_cfg: Any, checkpoint: Path, beta_max: float | None = None) -> LoadedPolicy:
@@ -359,15 +303,6 @@ def run_timed_trials(
     if on_cuda(env):
         torch.cuda.synchronize()
     return acc, time.perf_counter() - t
-
-
-def on_cuda(env: Any) -> bool:
-    return str(env.device).startswith("cuda")
-
-
-def device_name(env: Any) -> str:
-    """The env's GPU model, or "cpu"."""
-    return torch.cuda.get_device_name(env.device) if on_cuda(env) else "cpu"
 
 
 @dataclass
@@ -443,43 +378,6 @@ def _joints_at_clip_rising(acc: TrialAccumulator, joint_names: list[str]) -> dic
     if all(math.isnan(v) for v in shares):
         return {}
     return dict(sorted(zip(joint_names, shares), key=lambda js: -js[1]))
-
-
-def env_step_mode(env: Any) -> str:
-    """How the rollout stepped: "captured" (the env step replayed as one CUDA graph), "eager", or "eager (capture
-    failed: ...)"."""
-    graph = getattr(env, "step_graph", None)
-    if graph is None:
-        return "eager"
-    if graph.failure:
-        return f"eager (capture failed: {graph.failure})"
-    return "captured" if graph.captures else "eager"
-
-
-def recorded_path(path: str | Path) -> str:
-    """A checkpoint as an evaluation file records it: relative to the repository root when inside it (a shipped
-    file then names no one's home folder), else absolute."""
-    resolved = Path(path).resolve()
-    try:
-        return resolved.relative_to(STS_GYM_ROOT).as_posix()
-    except ValueError:
-        return str(resolved)
-
-
-def run_meta(request: RolloutRequest, env: Any, iteration: int) -> dict:
-    """The fields an evaluation file of any protocol opens with: the checkpoint, the machine, how the env stepped."""
-    return {
-        "task": request.task,
-        "checkpoint": recorded_path(request.checkpoint),
-        "checkpoint_sha256": file_sha256(request.checkpoint),  # the path goes stale when a release is archived
-        "checkpoint_iteration": iteration,
-        "device": str(env.device),
-        "device_name": device_name(env),
-        "backend": request.backend,
-        "env_step": env_step_mode(env),
-        "seed": int(env.cfg.seed),
-        "trained_config_differences": request.trained_config_differences,
-    }
 
 
 def _meta(
@@ -559,7 +457,7 @@ def evaluate(
         progress: a bar of the rollout's steps (None: only when stdout is a terminal).
         beta_max: run at this action bound instead of the checkpoint's (off the protocol; recorded in the file).
     """
-    import sts_gym.envs  # noqa: F401  (registers the tasks)
+    import sts_gym.tasks  # noqa: F401  (registers the tasks)
 
     started = time.perf_counter()
     check_sit_to_stand_task(task)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sts_gym.sts.cop import support_hull_polygon
+from sts_gym.envs.mdp.cop import support_hull_polygon
 
 SEAT_OFF_FORCE = 1.0  # N: the seat counts as unloaded below this
 PITCH_JOINTS = ("hip_pitch", "knee", "ankle_pitch")

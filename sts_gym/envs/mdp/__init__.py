@@ -1,5 +1,6 @@
-"""Sit-to-stand task helpers: centre of pressure / support hull, the assist curriculum, the shared figures
-(`constants`) and the IK pose library (`poses`, imported from its modules: nothing of it is loaded here)."""
+"""Humanoid pieces that more than one task uses, below the tasks (as mjlab's `envs/mdp/`): centre of pressure,
+support hull and capture point (`cop`, and the support hull centroid as a Warp kernel in `cop_warp`) and the
+trajectory metrics (`metrics`). Nothing here names a task or imports one."""
 
 from .cop import (
     capture_point,
@@ -9,11 +10,8 @@ from .cop import (
     support_hull_area_centroid,
     support_hull_centroid,
 )
-from .curriculum import DEFAULT_LANE_TABLE, AssistCurriculum
 
 __all__ = [
-    "DEFAULT_LANE_TABLE",
-    "AssistCurriculum",
     "capture_point",
     "centre_of_pressure",
     "point_in_support_polygon",

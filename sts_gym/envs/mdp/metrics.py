@@ -1,8 +1,9 @@
 """Evaluation metrics of the paper (Sec. 3, Table 3) over batched trajectories.
 
 The per-trial functions are the definitions: the evaluator computes the same figures as running sums
-(`sts_gym.eval.trials.TrialAccumulator`, no stored trajectories), and tests/test_evaluator.py checks it against
-these on traced rollouts, as tests/test_cop_warp.py checks the Warp hull kernel against `sts_gym.sts.cop`.
+(`sts_gym.tasks.g1_sts.eval.trials.TrialAccumulator`, no stored trajectories), and tests/test_evaluator.py checks
+it against these on traced rollouts, as tests/test_cop_warp.py checks the Warp hull kernel against
+`sts_gym.envs.mdp.cop`.
 
 Trajectories are time-first: ``(T, N, ...)`` with ``alive: (T, N) bool`` False after an env
 terminated. Per-trial functions return ``(N,)`` tensors and do not sync; ``summarise`` and

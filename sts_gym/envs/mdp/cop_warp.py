@@ -1,4 +1,4 @@
-"""Warp version of :func:`sts_gym.sts.cop.support_hull_centroid`: one kernel launch, one thread per env.
+"""Warp version of :func:`sts_gym.envs.mdp.cop.support_hull_centroid`: one kernel launch, one thread per env.
 
 The torch version costs ~190 small kernel launches per call on a GPU; this one costs one. The kernel
 replays the torch algorithm edge by edge (same tolerances, same re-centring on the contact mean, same
@@ -149,7 +149,7 @@ def support_hull_centroid_warp(
 ) -> torch.Tensor:
     """Area centroid of the convex hull of the contacting points (one Warp launch).
 
-    Same semantics as :func:`sts_gym.sts.cop.support_hull_centroid`: 0 contacts -> ``fallback_xy``;
+    Same semantics as :func:`sts_gym.envs.mdp.cop.support_hull_centroid`: 0 contacts -> ``fallback_xy``;
     1-2 contacts or (near) zero area -> contact mean; else the hull's area centroid.
 
     Args:

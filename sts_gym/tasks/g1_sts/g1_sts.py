@@ -10,11 +10,11 @@ import torch
 
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
+from sts_gym.envs.mdp.cop import FOOT_CONTACT_FORCE, centre_of_pressure, support_hull_centroid
+from sts_gym.envs.mdp.cop_warp import support_hull_centroid_warp
 from sts_gym.sim.ids import geom_id, sensor_slice, site_id
-from sts_gym.sts.cop import FOOT_CONTACT_FORCE, centre_of_pressure, support_hull_centroid
-from sts_gym.sts.cop_warp import support_hull_centroid_warp
-from sts_gym.sts.curriculum import AssistCurriculum
-from sts_gym.sts.poses.library import PoseLibrary
+from sts_gym.tasks.g1_sts.curriculum import AssistCurriculum
+from sts_gym.tasks.g1_sts.poses.library import PoseLibrary
 from sts_gym.utils import math as qmath
 
 

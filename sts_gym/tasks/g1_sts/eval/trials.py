@@ -2,7 +2,7 @@
 
 A trial starts from a fresh seated pose of its chair lane and runs until its first termination or the time-out
 (2000 steps); later steps of that env (the env auto-resets it) are ignored. Per-trial figures are accumulated on
-the device as running sums, with the conventions of `sts_gym.eval.metrics` (which `summarise` and
+the device as running sums, with the conventions of `sts_gym.envs.mdp.metrics` (which `summarise` and
 `markdown_table` turn into Table 3):
 
 * alive steps: every step up to and including the trial's last one (its termination or time-out step);
@@ -10,7 +10,7 @@ the device as running sums, with the conventions of `sts_gym.eval.metrics` (whic
   seated start);
 * S_tau: fraction of steps with every commanded PD torque within the actuator limits; S_q: every joint in range;
 * energy: sum over the first 4 s of sum_j |tau_j qdot_j| dt with the applied (saturated) actuator force, sampled
-  once per control step (dt = 0.02 s; see `sts_gym.eval.evaluator.NOTES`);
+  once per control step (dt = 0.02 s; see `sts_gym.tasks.g1_sts.eval.evaluator.NOTES`);
 * t_stand: first time (s, step t at (t + 1) dt) the head reaches the gate; capture-point fraction: steps with
   com_xy + v_xy / sqrt(g / z_com) inside the foot support polygon;
 * t_stand's two parts: t_rise_start (first time the head is `rise_start_m` above its seated start) and rise_s (from
@@ -30,7 +30,6 @@ episode's. `roll_out` is that loop for any such recorder (the push sweep's `Push
 from __future__ import annotations
 
 import math
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -38,11 +37,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from sts_gym.envs.base.humanoid import NonFiniteWatch
-from sts_gym.sts.constants import HEAD_GATE
-from sts_gym.sts.cop import capture_point, point_in_support_polygon
+from sts_gym.envs.mdp.cop import capture_point, point_in_support_polygon
+from sts_gym.eval.rollout import roll_out
+from sts_gym.tasks.g1_sts.constants import HEAD_GATE
 from sts_gym.utils import math as qmath
-from sts_gym.utils.progress import progress_bar
 
 
 def released_tilt(pelvis_quat: Tensor) -> Tensor:
@@ -310,52 +308,6 @@ class TrialAccumulator:
         """(T, K, ...) time series of the traced envs over the T steps recorded (empty dict if none)."""
         t = self.t
         return {k: v[:t] for k, v in self.trace.items()} if t else {}
-
-
-class StepRecorder(typing.Protocol):
-    """What `roll_out` feeds every control step: `record(env)` (post-physics, pre-reset) and whether every
-    trial has ended."""
-
-    def record(self, env: Any) -> None: ...
-
-    @property
-    def all_finished(self) -> Tensor: ...
-
-
-def roll_out(
-    env: Any,
-    policy: Callable,
-    steps: int,
-    make_recorder: Callable[[Any], StepRecorder],
-    early_exit_interval: int = 50,
-    progress: bool | None = None,
-) -> StepRecorder:
-    """Reset every env, build `make_recorder(env)` on the reset state and roll `policy` for `steps` steps with it
-    observing each one (earlier, checked every `early_exit_interval` steps, once every trial has ended).
-
-    Raises NonFiniteStateError, naming the world and the step, if any world went NaN/inf. `progress`: a bar of
-    the steps done (None: only when stdout is a terminal).
-    """
-    with torch.no_grad():
-        obs = env.reset()
-        recorder = make_recorder(env)
-        watch = NonFiniteWatch(env)
-        env.step_observers.append(recorder.record)
-        bar = progress_bar(total=steps, desc="evaluation", unit="step", show=progress)
-        try:
-            for t in range(steps):
-                obs, _, _, _ = env.step(policy(obs))
-                watch.record(env)
-                bar.update()
-                if early_exit_interval and (t + 1) % early_exit_interval == 0:
-                    watch.check()
-                    if bool(recorder.all_finished):
-                        break
-        finally:
-            bar.close()
-            env.step_observers.remove(recorder.record)
-        watch.check()
-    return recorder
 
 
 def run_trials(

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from sts_gym.eval.metrics import summarise
+from sts_gym.envs.mdp.metrics import summarise
 from sts_gym.utils.checkpoints import atomic_write
 from sts_gym.utils.errors import UserError
 
