@@ -263,7 +263,7 @@ def test_the_temporary_file_of_a_save_that_was_killed_is_removed(trained, tmp_pa
 
 def test_a_report_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     """A failure while writing the Markdown (a full disk) leaves the old JSON and Markdown, which agree."""
-    from sts_gym.tasks.g1_sts.eval.result import write_report
+    from sts_gym.eval.output import write_report
 
     js, md = write_report({"run": 1}, "| run 1 |", tmp_path, "evaluation")
     fsync, calls = os.fsync, []

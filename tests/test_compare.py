@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from sts_gym.scripts.compare_evals import main as compare_main
 from sts_gym.tasks.g1_sts.eval.compare import NotComparable, compare, load_evaluation, mcnemar_exact_p
 from sts_gym.tasks.g1_sts.eval.result import SCHEMA
+from sts_gym.tasks.g1_sts.scripts.compare_evals import main as compare_main
 
 
 def _evaluation(

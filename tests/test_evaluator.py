@@ -208,7 +208,7 @@ def test_evaluations_of_two_checkpoints_of_a_run_keep_both_files(logdir, capsys)
 
 def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(logdir, tmp_path, capsys, monkeypatch):
     """Two runs' model_1.pt evaluated into one --out (or other --set overrides): the file there is kept."""
-    from sts_gym.scripts import evaluate as evaluate_script
+    from sts_gym.tasks.g1_sts.eval import evaluator
 
     run = Path(get_load_path(str(logdir / "g1_sts"))).parent
     other = tmp_path / "logs" / "g1_sts" / "other_run"
@@ -218,7 +218,7 @@ def test_an_evaluation_that_would_replace_another_checkpoints_file_stops_first(l
     small = ["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "3", "--out", str(out)]
     kept = evaluate_main([*small, "--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1"])
     before = Path(kept["files"]["json"]).read_bytes()
-    monkeypatch.setattr(evaluate_script, "evaluate", lambda *a, **k: pytest.fail("evaluated anyway"))
+    monkeypatch.setattr(evaluator, "evaluate", lambda *a, **k: pytest.fail("evaluated anyway"))
     for flags in (
         ["--logdir", str(tmp_path / "logs"), "--load_run", "other_run", "--checkpoint", "1"],
         ["--logdir", str(logdir), "--load_run", "-1", "--checkpoint", "1", "--set", "sim.nconmax=60"],
@@ -674,7 +674,7 @@ def test_a_corrupt_pose_library_is_one_error_line(logdir, tmp_path, capsys, dama
 
 
 def test_ablate_tables_given_runs(cli_runs, tmp_path):
-    from sts_gym.scripts.ablate import main as ablate_main
+    from sts_gym.tasks.g1_sts.scripts.ablate import main as ablate_main
 
     ckpt = cli_runs[0]["checkpoint"]
     run = str(Path(ckpt).parent)

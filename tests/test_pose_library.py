@@ -335,7 +335,7 @@ def test_load_errors(small, mjm, tmp_path):
 @pytest.fixture
 def generator_calls(small, monkeypatch):
     """make_pose_library.py with `generate` replaced by a recorder that returns the small library at once."""
-    from sts_gym.scripts import make_pose_library
+    from sts_gym.tasks.g1_sts.scripts import make_pose_library
 
     calls = []
 
@@ -458,5 +458,6 @@ def test_load_names_the_file_what_is_wrong_and_how_to_regenerate(small, mjm, tmp
     message = str(e.value)
     assert message.startswith(f"pose library {path} is corrupt: {fault}")
     assert message.endswith(
-        "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
+        "regenerate it with `python sts_gym/tasks/g1_sts/scripts/make_pose_library.py` "
+        "(--force replaces the shipped one)"
     )

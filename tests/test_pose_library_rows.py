@@ -65,7 +65,8 @@ def test_rows_that_are_finite_but_wrong_are_refused(small, mjm, tmp_path, change
         library.PoseLibrary.load(path, mjm)
     assert re.match(rf"pose library {re.escape(str(path))} is corrupt: {fault}", str(e.value))
     assert str(e.value).endswith(
-        "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
+        "regenerate it with `python sts_gym/tasks/g1_sts/scripts/make_pose_library.py` "
+        "(--force replaces the shipped one)"
     )
 
 

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from sts_gym.scripts import record_run
 from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError, add_entry, pooled_figures, run_entry
+from sts_gym.tasks.g1_sts.scripts import record_run
 
 
 def _evaluation(seed, success, terminated, t_stand, sha="abc", iteration=499, lanes=(0, 0, 1, 1)):

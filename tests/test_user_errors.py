@@ -14,11 +14,11 @@ import pytest
 import torch
 
 import sts_gym.tasks  # noqa: F401
-from sts_gym.scripts import make_pose_library
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
-from sts_gym.scripts.ablate import main as ablate_main
 from sts_gym.scripts.evaluate import main as evaluate_main
+from sts_gym.tasks.g1_sts.scripts import make_pose_library
+from sts_gym.tasks.g1_sts.scripts.ablate import main as ablate_main
 from sts_gym.utils.cli import exit_on_user_error
 from sts_gym.utils.policy_io import shipped_checkpoint
 from sts_gym.utils.run_folders import STS_GYM_ROOT_DIR

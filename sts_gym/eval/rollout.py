@@ -9,6 +9,7 @@ the protocol-specific rest.
 
 from __future__ import annotations
 
+import argparse
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -186,3 +187,44 @@ def roll_out(
             env.step_observers.remove(recorder.record)
         watch.check()
     return recorder
+
+
+def add_rollout_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """The evaluation flags every protocol takes (on top of cli.add_common_args); returns their group, which a
+    protocol's own flags may join."""
+    g = parser.add_argument_group("evaluation protocol")
+    g.add_argument(
+        "--resets",
+        type=int,
+        default=None,
+        help="trials per lane (default: 50 on CUDA, 2 on CPU); of a push sweep, per force (50; 4 on CPU)",
+    )
+    g.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="warp",
+        help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads",
+    )
+    g.add_argument("--out", type=str, default=None, help="output folder (default: <run>/evaluation)")
+    g.add_argument(
+        "--no-progress",
+        dest="no_progress",
+        action="store_true",
+        help="no progress bar of the rollout (there is none unless stdout is a terminal)",
+    )
+    return g
+
+
+def check_rollout_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """parser.error for values no protocol can use."""
+    if args.resets is not None and args.resets < 1:
+        parser.error(f"--resets must be >= 1, got {args.resets}")
+
+
+def default_resets(device: str | None, cpu: int = 2) -> int:
+    """The paper's 50 trials per lane (per force) on CUDA, `cpu` (2) on CPU (where a 2000-step rollout is slow)."""
+    try:
+        dev = resolve_device(device)
+    except ValueError:
+        dev = "cpu"
+    return 50 if dev.startswith("cuda") else cpu

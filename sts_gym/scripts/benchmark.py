@@ -146,7 +146,7 @@ def _make_env(num_envs: int, device: str, capture: bool, seed: int | None = None
 
     argv = ["--num_envs", str(num_envs), "--device", device, "--headless", "--set", f"sim.capture_env_step={capture}"]
     args = get_args(argv + ([] if seed is None else ["--seed", str(seed)]))
-    env, _ = task_registry.make_env("g1_sts", args=args)
+    env, _ = task_registry.make_env(args.task, args=args)  # the default task (cli.DEFAULT_TASK)
     return env, args
 
 
@@ -253,7 +253,7 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     from sts_gym.utils.task_registry import task_registry
 
     env, args = _make_env(num_envs, device, capture=capture)
-    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    _, train_cfg = task_registry.get_cfgs(args.task)
     spe = train_cfg.runner.num_steps_per_env
     mem0 = _gpu_used_mib(device)
     out: dict = {"num_envs": num_envs, "device": device}
@@ -291,7 +291,7 @@ def measure(num_envs: int, device: str, steps: int, repeats: int, ppo_iterations
     runner, _ = task_registry.make_alg_runner(bare, args=args, train_cfg=train_cfg, log_root=None)
     out["bare_ppo_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
     env.reset()
-    _, train_cfg = task_registry.get_cfgs("g1_sts")
+    _, train_cfg = task_registry.get_cfgs(args.task)
     runner, _ = task_registry.make_alg_runner(env, args=args, train_cfg=train_cfg, log_root=None)
     out["train_steps_per_s"] = _ppo_rate(runner, ppo_iterations, num_envs, spe, device)
     with eager_step(env):

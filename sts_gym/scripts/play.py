@@ -15,8 +15,6 @@ unless --push_force). A task flag of another task (--lane for g1_stand) is an er
 from __future__ import annotations
 
 import argparse
-import copy
-import math
 import os
 from pathlib import Path
 
@@ -27,11 +25,8 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.tasks  # noqa: E402,F401  (registers the tasks)
-from sts_gym import STS_GYM_ROOT  # noqa: E402
 from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
-from sts_gym.tasks.g1_sts.poses.library import library_lanes  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
-from sts_gym.utils.overrides import apply_overrides  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.run_folders import require_writable_folder  # noqa: E402
 from sts_gym.utils.task_registry import task_registry  # noqa: E402
@@ -44,13 +39,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_common_args(p)
     g = p.add_argument_group("play")
     g.add_argument("--seconds", type=float, default=8.0, help="rollout length (s)")
-    g.add_argument("--lane", type=int, default=None, help="g1_sts: chair lane of env 0 (default: random)")
-    g.add_argument(
-        "--push_force",
-        type=float,
-        default=None,
-        help="g1_stand: every push's force (N) at the task's intervals (default: 0, no pushes)",
-    )
+    for flag in task_registry.play_flags.values():  # the tasks' own flags, each setting an evaluation option
+        flag.add_to(g)
     g.add_argument("--no-video", action="store_true", help="skip the MP4")
     g.add_argument(
         "--out",
@@ -62,55 +52,46 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seconds <= 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
-    if args.push_force is not None and not (math.isfinite(args.push_force) and args.push_force >= 0):
-        p.error(f"--push_force must be a force >= 0 (N), got {args.push_force}")
+    for flag in task_registry.play_flags.values():
+        value = getattr(args, flag.dest)
+        message = None if value is None or flag.check_value is None else flag.check_value(value)
+        if message:
+            p.error(message)
     return args
 
 
-# The task flags of play.py: flag -> the `set_evaluation_mode` option it sets (a task lists those it takes in
-# `evaluation_options`).
-TASK_FLAGS = {"lane": "lanes", "push_force": "push_force"}
+def given_flags(args: argparse.Namespace) -> list:
+    """The registered task flags (`PlayFlag`) given on the command line."""
+    return [f for f in task_registry.play_flags.values() if getattr(args, f.dest) is not None]
 
 
 def check_task_flags(args: argparse.Namespace, task_class: type) -> None:
     """A task flag the task's env does not take is one clear error, before anything is built."""
     takes = getattr(task_class, "evaluation_options", ())
-    for flag, option in TASK_FLAGS.items():
-        if getattr(args, flag) is not None and option not in takes:
+    for flag in given_flags(args):
+        if flag.option not in takes:
             users = [
                 t
                 for t in task_registry.task_names
-                if option in getattr(task_registry.get_task_class(t), "evaluation_options", ())
+                if flag.option in getattr(task_registry.get_task_class(t), "evaluation_options", ())
             ]
             raise UnsupportedEvaluationOption(
-                f"--{flag} does not apply to --task={args.task} (it applies to: "
+                f"--{flag.dest} does not apply to --task={args.task} (it applies to: "
                 f"{', '.join(users) or 'no registered task'})"
             )
 
 
-def check_lane(args: argparse.Namespace, env_cfg) -> None:
-    """Before anything is built: --lane must be a lane of the task's pose library (its config with --set)."""
-    if args.lane is None:
-        return
-    env_cfg = copy.deepcopy(env_cfg)
-    apply_overrides(env_cfg, None, args.overrides)
-    lanes = library_lanes(Path(env_cfg.asset.pose_library.format(STS_GYM_ROOT=STS_GYM_ROOT)))
-    if not 0 <= args.lane < lanes:
-        raise UnsupportedEvaluationOption(
-            f"--lane must be a chair lane of the pose library, 0..{lanes - 1}, got {args.lane}"
-        )
+def check_flag_values(args: argparse.Namespace, env_cfg) -> None:
+    """Before anything is built: each task flag's value fits the task's config (with --set), e.g. --lane a lane
+    of the pose library."""
+    for flag in given_flags(args):
+        if flag.check_config is not None:
+            flag.check_config(getattr(args, flag.dest), env_cfg, args.overrides)
 
 
 def evaluation_options(args: argparse.Namespace, env) -> dict:
     """The `set_evaluation_mode` keyword options of the task flags given."""
-    options: dict = {}
-    if args.lane is not None:
-        if not 0 <= args.lane < env.num_lanes:
-            raise UnsupportedEvaluationOption(f"--lane must be in 0..{env.num_lanes - 1}, got {args.lane}")
-        options["lanes"] = torch.full((env.num_envs,), args.lane)
-    if args.push_force is not None:
-        options["push_force"] = args.push_force
-    return options
+    return {flag.option: flag.to_option(getattr(args, flag.dest), env) for flag in given_flags(args)}
 
 
 def output_folder(args: argparse.Namespace, ckpt: Path) -> Path:
@@ -125,11 +106,7 @@ def output_folder(args: argparse.Namespace, ckpt: Path) -> Path:
 
 def video_name(args: argparse.Namespace) -> str:
     """rollout.mp4, its name carrying the flags that change what it shows (rollout_lane7_seed3.mp4)."""
-    name = "rollout"
-    if args.lane is not None:
-        name += f"_lane{args.lane}"
-    if args.push_force is not None:
-        name += f"_push{args.push_force:g}"
+    name = "rollout" + "".join(flag.video_suffix.format(getattr(args, flag.dest)) for flag in given_flags(args))
     if args.seed is not None:
         name += f"_seed{args.seed}"
     return f"{name}.mp4"
@@ -141,7 +118,7 @@ def play(args: argparse.Namespace) -> dict:
         require_offscreen_gl(instead="pass --no-video")  # before the rollout it would render
     env_cfg, train_cfg = task_registry.get_cfgs(args.task)
     check_task_flags(args, task_registry.get_task_class(args.task))
-    check_lane(args, env_cfg)
+    check_flag_values(args, env_cfg)
     ckpt = resolve_checkpoint(args, train_cfg)
     print(f"[play] checkpoint: {ckpt}")
     require_writable_folder(output_folder(args, ckpt), "--out")

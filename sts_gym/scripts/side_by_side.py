@@ -30,6 +30,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from sts_gym.utils.cli import DEFAULT_TASK
 from sts_gym.utils.curves import median_between, read_scalars, write_curves_csv
 from sts_gym.utils.overrides import parse_override
 from sts_gym.utils.run_folders import DEFAULT_LOG_ROOT, RUN_TIMESTAMP_FORMAT
@@ -195,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     extra = argv[argv.index("--") + 1 :] if "--" in argv else []
     own = argv[: argv.index("--")] if "--" in argv else argv
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="g1_sts")
+    parser.add_argument("--task", default=DEFAULT_TASK)
     parser.add_argument("--experiment", default=None, help="experiment folder (default: the task's experiment_name)")
     parser.add_argument("--variant", action="append", default=[], help="NAME or NAME:KEY=VALUE[,KEY=VALUE...]")
     parser.add_argument(

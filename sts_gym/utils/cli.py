@@ -50,10 +50,13 @@ def _device_str(text: str) -> str:
     return text.strip().lower()
 
 
+DEFAULT_TASK = "g1_sts"  # the --task of every script that is given none
+
+
 def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the shared train/play/evaluate flags to ``parser``; returns it."""
     g = parser.add_argument_group("sts_gym")
-    g.add_argument("--task", type=str, default="g1_sts", help="Registered task name.")
+    g.add_argument("--task", type=str, default=DEFAULT_TASK, help="Registered task name.")
     g.add_argument("--resume", action="store_true", default=False, help="Resume training from a checkpoint.")
     g.add_argument("--experiment_name", type=str, default=None, help="Experiment folder name (overrides config).")
     g.add_argument("--run_name", type=str, default=None, help="Suffix of the run folder name (overrides config).")

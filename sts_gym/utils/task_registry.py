@@ -136,6 +136,11 @@ class TaskRegistry:
         self.task_classes: dict[str, type] = {}
         self.env_cfgs: dict[str, Any] = {}
         self.train_cfgs: dict[str, Any] = {}
+        # What the scripts ask of a task, registered from the task's folder: evaluate.py's protocols
+        # (sts_gym.eval.protocol.EvaluationProtocol, in registration order) and play.py's flags
+        # (sts_gym.utils.play_flags.PlayFlag, by argparse dest).
+        self.evaluations: list[Any] = []
+        self.play_flags: dict[str, Any] = {}
 
     @property
     def task_names(self) -> list[str]:
@@ -151,6 +156,24 @@ class TaskRegistry:
         self.task_classes[name] = task_class
         self.env_cfgs[name] = _instantiate(env_cfg)
         self.train_cfgs[name] = _instantiate(train_cfg)
+
+    def register_evaluation(self, protocol: Any) -> None:
+        """Register an evaluation protocol (an `EvaluationProtocol`); it applies to every task whose env takes its
+        options, and evaluate.py runs the first one registered that applies."""
+        if protocol not in self.evaluations:
+            self.evaluations.append(protocol)
+
+    def evaluation_for(self, name: str) -> Any | None:
+        """The first registered evaluation protocol that applies to task `name`, or None."""
+        task_class = self.get_task_class(name)
+        return next((p for p in self.evaluations if p.applies_to(task_class)), None)
+
+    def register_play_flag(self, flag: Any) -> None:
+        """Register a play.py flag (a `PlayFlag`); two different flags of one name are an error."""
+        known = self.play_flags.get(flag.dest)
+        if known is not None and known != flag:
+            raise ValueError(f"play.py flag --{flag.dest} is already registered (for option {known.option!r})")
+        self.play_flags[flag.dest] = flag
 
     def _check(self, name: str) -> None:
         if name not in self.task_classes:

@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from collections.abc import Callable
@@ -29,7 +28,6 @@ from torch import Tensor
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.mdp import metrics
 from sts_gym.eval.rollout import (
-    BACKENDS,
     EvaluationRequestError,
     RolloutRequest,
     build_rollout_env,
@@ -38,12 +36,10 @@ from sts_gym.eval.rollout import (
     rollout_cfgs,
     run_meta,
 )
-from sts_gym.tasks.g1_sts.constants import FEASIBLE_SEAT_RANGE
 from sts_gym.tasks.g1_sts.eval.result import EvalResult
 from sts_gym.tasks.g1_sts.eval.trials import Protocol, TrialAccumulator, released_test_failures, run_trials
 from sts_gym.tasks.g1_sts.poses.generator import generate
 from sts_gym.tasks.g1_sts.poses.library import PoseLibrary, library_lanes
-from sts_gym.utils.devices import resolve_device
 from sts_gym.utils.errors import UserError
 from sts_gym.utils.overrides import apply_overrides
 from sts_gym.utils.task_registry import task_registry
@@ -488,81 +484,3 @@ def evaluate(
         return make_report(request, env, policy, layout, acc, WallTimes(started, rollout_s, starts.generation_s))
     finally:
         env.sim.close()
-
-
-# ==============================================================================================================
-# CLI plumbing shared by evaluate.py and ablate.py
-# ==============================================================================================================
-
-
-def add_protocol_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The evaluation flags (on top of cli.add_common_args)."""
-    g = parser.add_argument_group("evaluation protocol")
-    g.add_argument("--lanes", type=int, default=None, help="evaluate lanes 0..N-1 of the pose library (default: all 8)")
-    g.add_argument(
-        "--resets",
-        type=int,
-        default=None,
-        help="trials per lane (default: 50 on CUDA, 2 on CPU); of a push sweep, per force (50; 4 on CPU)",
-    )
-    g.add_argument(
-        "--steps", type=int, default=None, help=f"episode length in control steps (default {Protocol.steps})"
-    )
-    g.add_argument(
-        "--seat-heights",
-        dest="seat_heights",
-        type=float,
-        nargs="+",
-        default=None,
-        help="evaluate these seat tops (m), one lane each, seated starts drawn by the IK generator",
-    )
-    g.add_argument(
-        "--backend",
-        choices=BACKENDS,
-        default="warp",
-        help="physics: MuJoCo Warp (default) or MuJoCo's C simulator on CPU threads",
-    )
-    g.add_argument("--out", type=str, default=None, help="output folder (default: <run>/evaluation)")
-    g.add_argument(
-        "--no-progress",
-        dest="no_progress",
-        action="store_true",
-        help="no progress bar of the rollout (there is none unless stdout is a terminal)",
-    )
-    return parser
-
-
-def check_protocol_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """parser.error for values the protocol cannot use."""
-    if args.lanes is not None and args.lanes < 1:
-        parser.error(f"--lanes must be >= 1, got {args.lanes}")
-    if args.resets is not None and args.resets < 1:
-        parser.error(f"--resets must be >= 1, got {args.resets}")
-    if args.steps is not None and args.steps < 1:
-        parser.error(f"--steps must be >= 1, got {args.steps}")
-    if args.seat_heights is not None:
-        if args.lanes is not None and args.lanes != len(args.seat_heights):
-            parser.error(f"--lanes {args.lanes} conflicts with {len(args.seat_heights)} --seat-heights (one lane each)")
-        bad = [h for h in args.seat_heights if not (math.isfinite(h) and h > 0)]
-        if bad:
-            parser.error(f"--seat-heights must be positive seat tops in metres, got {bad}")
-        lo, hi = FEASIBLE_SEAT_RANGE
-        bad = [h for h in args.seat_heights if not lo <= h <= hi]
-        if bad:
-            parser.error(
-                f"--seat-heights must be seat tops the robot can sit on, {lo:.2f}-{hi:.2f} m for this model, got {bad}"
-            )
-
-
-def protocol_from_args(args: argparse.Namespace) -> Protocol:
-    """The protocol of the flags: `--steps` (default: the paper's)."""
-    return Protocol() if args.steps is None else Protocol(steps=args.steps)
-
-
-def default_resets(device: str | None, cpu: int = 2) -> int:
-    """The paper's 50 trials per lane on CUDA, `cpu` (2) on CPU (where a 2000-step rollout is slow)."""
-    try:
-        dev = resolve_device(device)
-    except ValueError:
-        dev = "cpu"
-    return 50 if dev.startswith("cuda") else cpu

@@ -1,19 +1,16 @@
 """What one evaluation produced (`EvalResult`) and its files: `<stem>.json` (schema `SCHEMA`) and `<stem>.md`
-(`write_report` writes any report's two files)."""
+(`sts_gym.eval.output.write_report` writes any report's two files)."""
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-import torch
 from torch import Tensor
 
 from sts_gym.envs.mdp import metrics
+from sts_gym.eval.output import json_safe, write_report
 from sts_gym.tasks.g1_sts.eval.trials import (
     BALANCE_PARTS,
     FAILURE_CAUSES,
@@ -23,7 +20,6 @@ from sts_gym.tasks.g1_sts.eval.trials import (
     UNBALANCED,
     Protocol,
 )
-from sts_gym.utils.checkpoints import write_texts_atomically
 
 SCHEMA = "sts_gym.evaluation/1"
 
@@ -176,22 +172,7 @@ class EvalResult:
             "failures": self.failures,
             "trials": trials,
         }
-        return _json_safe(out)
-
-
-def _json_safe(x: Any) -> Any:
-    """NaN/inf -> None (strict JSON), numpy/tensors -> Python."""
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (torch.Tensor, np.ndarray)):
-        return _json_safe(x.tolist())
-    if isinstance(x, np.generic):
-        return _json_safe(x.item())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+        return json_safe(out)
 
 
 def write_result(
@@ -199,14 +180,3 @@ def write_result(
 ) -> tuple[Path, Path]:
     """`<out>/<stem>.json` and `<out>/<stem>.md`."""
     return write_report(result.to_json(name), result.markdown(name), out_dir, stem)
-
-
-def write_report(data: dict, markdown: str, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
-    """`<out>/<stem>.json` (strict JSON: NaN/inf written as null) and `<out>/<stem>.md`, written together
-    atomically: a kill or a full disk never leaves a torn file, or one file of a new report beside the other of
-    an old one."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    js, md = out / f"{stem}.json", out / f"{stem}.md"
-    write_texts_atomically({js: json.dumps(_json_safe(data), indent=2, allow_nan=False), md: markdown + "\n"})
-    return js, md

@@ -19,7 +19,7 @@ sit at the paper's offsets above it (figures: ``paper_chair_lanes.offsets_above_
 
 Regenerate the shipped library (deterministic from the seed, whatever the worker count)::
 
-    python sts_gym/scripts/make_pose_library.py --force    # ~29.3k poses, 2 workers, over the shipped file
+    python sts_gym/tasks/g1_sts/scripts/make_pose_library.py --force    # ~29.3k poses, 2 workers, over the shipped file
 
 The env reads it with :class:`~sts_gym.tasks.g1_sts.poses.library.PoseLibrary`.
 """

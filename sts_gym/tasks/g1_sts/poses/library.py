@@ -42,7 +42,9 @@ __all__ = [
 # The file format's version: a library made by another version is stale. It also seeds every pose's RNG stream.
 GENERATOR_VERSION = 1
 LIBRARY_FORMAT = "sts_gym pose library"  # the meta's "format"
-_REGEN_HINT = "regenerate it with `python sts_gym/scripts/make_pose_library.py` (--force replaces the shipped one)"
+_REGEN_HINT = (
+    "regenerate it with `python sts_gym/tasks/g1_sts/scripts/make_pose_library.py` (--force replaces the shipped one)"
+)
 
 
 class PoseLibraryError(UserError, RuntimeError):

@@ -1,8 +1,10 @@
-"""Compare two sit-to-stand evaluations of the same trials, paired trial by trial (sts_gym.tasks.g1_sts.eval.compare).
+"""Compare two sit-to-stand evaluations of the same trials, paired trial by trial
+(sts_gym.tasks.g1_sts.eval.compare).
 
-    python sts_gym/scripts/compare_evals.py A/evaluation_mujoco.json B/evaluation_mujoco.json
-    python sts_gym/scripts/compare_evals.py run/evaluation/evaluation.json run/evaluation/evaluation_mujoco.json
-    python sts_gym/scripts/compare_evals.py A.json B.json --out comparison    # also comparison.json / .md
+    python sts_gym/tasks/g1_sts/scripts/compare_evals.py A/evaluation_mujoco.json B/evaluation_mujoco.json
+    python sts_gym/tasks/g1_sts/scripts/compare_evals.py run/evaluation/evaluation.json \\
+        run/evaluation/evaluation_mujoco.json
+    python sts_gym/tasks/g1_sts/scripts/compare_evals.py A.json B.json --out comparison    # also comparison.json / .md
 
 Both files must come from the same --seed, --lanes, --resets, --steps and --seat-heights (then every trial starts
 from the same pose in both); the policies, the checkpoints, the simulators (--backend) and the action bound may
@@ -18,8 +20,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sts_gym.eval.output import write_report
 from sts_gym.tasks.g1_sts.eval.compare import Comparison, NotComparable, compare, load_evaluation
-from sts_gym.tasks.g1_sts.eval.result import write_report
 
 
 def report_stem(out: Path) -> str:

@@ -1,7 +1,8 @@
 """Generate the G1 sit-to-stand IK pose library (seated starts + paired standing references).
 
-    python sts_gym/scripts/make_pose_library.py --force               # the shipped library: 8 lanes x 3658 poses
-    python sts_gym/scripts/make_pose_library.py --seat-heights 0.31 0.42 --poses-per-lane 256 --out /tmp/eval.npz
+    python sts_gym/tasks/g1_sts/scripts/make_pose_library.py --force   # the shipped library: 8 lanes x 3658 poses
+    python sts_gym/tasks/g1_sts/scripts/make_pose_library.py --seat-heights 0.31 0.42 --poses-per-lane 256 \\
+        --out /tmp/eval.npz
 
 Deterministic: the same seed and arguments give bitwise-identical arrays whatever --workers is. Without --out
 the shipped library is the output, and it is only replaced with --force. The output folder is checked before
@@ -18,7 +19,7 @@ import time
 from pathlib import Path
 
 if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[4]))  # the repository root
 
 from sts_gym.tasks.g1_sts.constants import LANE0_SEAT_TOP, LANE_OFFSETS
 from sts_gym.tasks.g1_sts.poses import generator, library

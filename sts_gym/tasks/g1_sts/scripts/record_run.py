@@ -1,7 +1,7 @@
 """Add a from-scratch run to the record of the recipe (sts_gym.tasks.g1_sts.eval.reproducibility), judged on its
 final checkpoint.
 
-    python sts_gym/scripts/record_run.py logs/g1_sts/<run> --evaluations <fresh draws>/evaluation*.json \\
+    python sts_gym/tasks/g1_sts/scripts/record_run.py logs/g1_sts/<run> --evaluations <fresh draws>/evaluation*.json \\
         --c-evaluation <one draw>/evaluation_mujoco.json --card "NVIDIA H100 80GB HBM3" --commit <sha> \\
         --wall-minutes 9.4
 

@@ -1,8 +1,9 @@
 """Table 3: the full method and its four single-component ablations, evaluated with one protocol.
 
-    python sts_gym/scripts/ablate.py --runs full=<run> cop_off=<run> ...                   # evaluate given runs
-    python sts_gym/scripts/ablate.py --train --max_iterations 3000                         # train all, evaluate
-    python sts_gym/scripts/ablate.py --train --variants full omega_off --runs full=<run>   # some given, some trained
+    python sts_gym/tasks/g1_sts/scripts/ablate.py --runs full=<run> cop_off=<run> ...      # evaluate given runs
+    python sts_gym/tasks/g1_sts/scripts/ablate.py --train --max_iterations 3000            # train all, evaluate
+    python sts_gym/tasks/g1_sts/scripts/ablate.py --train --variants full omega_off --runs full=<run>
+                                                     # some given, some trained
 
 A run is a run folder (its latest model_<it>.pt is used) or a checkpoint file. With --train, every variant
 without a run is trained first through train.py (`--ablation <name>`, run name = the variant), one after the
@@ -21,14 +22,9 @@ from pathlib import Path
 
 import sts_gym.tasks  # noqa: F401  (registers the tasks)
 from sts_gym.envs.mdp import metrics
-from sts_gym.tasks.g1_sts.eval.evaluator import (
-    add_protocol_args,
-    check_lanes_exist,
-    check_protocol_args,
-    default_resets,
-    evaluate,
-    protocol_from_args,
-)
+from sts_gym.eval.rollout import default_resets
+from sts_gym.tasks.g1_sts.eval.evaluator import check_lanes_exist, evaluate
+from sts_gym.tasks.g1_sts.eval.protocol import add_protocol_args, check_protocol_args, protocol_from_args
 from sts_gym.utils.checkpoints import write_texts_atomically
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
 from sts_gym.utils.run_folders import (
