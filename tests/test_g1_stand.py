@@ -14,7 +14,8 @@ import torch
 
 import sts_gym.tasks  # noqa: F401
 from sts_gym import STS_GYM_ROOT
-from sts_gym.envs.base.humanoid import Humanoid, UnsupportedEvaluationOption
+from sts_gym.envs.base.humanoid import Humanoid
+from sts_gym.envs.base.rollout_checks import UnsupportedEvaluationOption
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts import train as train_script
 from sts_gym.scripts.evaluate import main as evaluate_main

@@ -12,8 +12,8 @@ import torch
 from sync_guard import forbid_host_sync
 
 import sts_gym.tasks  # noqa: F401
-from sts_gym.envs.base.humanoid import NonFiniteStateError, NonFiniteWatch
 from sts_gym.envs.base.rewards import RunningReturnScaler
+from sts_gym.envs.base.rollout_checks import NonFiniteStateError, NonFiniteWatch
 from sts_gym.scripts import play as play_script
 from sts_gym.scripts.evaluate import main as evaluate_main
 from sts_gym.tasks.g1_sts.g1_sts import G1Sts

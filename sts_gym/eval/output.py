@@ -18,6 +18,7 @@ import torch
 from sts_gym.eval.rollout import recorded_path
 from sts_gym.utils.checkpoints import file_sha256, write_texts_atomically
 from sts_gym.utils.errors import UserError
+from sts_gym.utils.policy_io import resolve_checkpoint
 from sts_gym.utils.run_folders import require_writable_folder
 
 PROTOCOL_RESETS = 50  # trials per lane (per force) of the paper's protocol; a file's name says when it ran fewer
@@ -90,6 +91,17 @@ def output_place(args: argparse.Namespace, ckpt: Path, stem: str) -> Path:
     require_writable_folder(out, "--out")
     check_not_replacing(out, stem, ckpt, args.overrides)
     return out
+
+
+def checkpoint_and_files(
+    args: argparse.Namespace, train_cfg: Any, seed: int, resets: int, stem: str = "evaluation", **parts: Sequence[str]
+) -> tuple[Path, Path, str]:
+    """The checkpoint the flags name (printed), then the folder and the name of the evaluation's files
+    (`output_stem` with the protocol's `parts`, `output_place`), all checked before any work."""
+    ckpt = resolve_checkpoint(args, train_cfg)
+    print(f"[evaluate] checkpoint: {ckpt}")
+    stem = output_stem(args, ckpt, seed, int(train_cfg.seed), resets, stem, **parts)
+    return ckpt, output_place(args, ckpt, stem), stem
 
 
 def written(js: Path, md: Path, files: dict[str, Any]) -> dict:

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.envs.base.humanoid import NonFiniteWatch
+from sts_gym.envs.base.rollout_checks import NonFiniteWatch
 from sts_gym.sim import BACKENDS as SIM_BACKENDS
 from sts_gym.utils.checkpoints import file_sha256
 from sts_gym.utils.devices import resolve_device

@@ -25,7 +25,7 @@ select_gl_backend()  # must precede the first `import mujoco`
 import torch  # noqa: E402
 
 import sts_gym.tasks  # noqa: E402,F401  (registers the tasks)
-from sts_gym.envs.base.humanoid import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
+from sts_gym.envs.base.rollout_checks import NonFiniteWatch, UnsupportedEvaluationOption  # noqa: E402
 from sts_gym.utils.cli import add_common_args, exit_on_user_error  # noqa: E402
 from sts_gym.utils.policy_io import export_policy, resolve_checkpoint, shipped_checkpoint  # noqa: E402
 from sts_gym.utils.run_folders import require_writable_folder  # noqa: E402
@@ -157,7 +157,9 @@ def play(args: argparse.Namespace) -> dict:
                 break
     if viewer is not None:
         viewer.close()
-    label, seat = env.evaluation_label(0), env.video_seat(0)
+    # A task whose scene has a seat per world (G1Sts) says where a video of world 0 places it; others have none.
+    video_seat = getattr(env, "video_seat", None)
+    label, seat = env.evaluation_label(0), (None if video_seat is None else video_seat(0))
     if head:  # none when the viewer was closed before the first step
         print(
             f"[play] {label + ': ' if label else ''}head {head[0]:.3f} -> {head[-1]:.3f} m over "

@@ -8,12 +8,12 @@ curricula, resets and observations happen in that order. Nothing in `step()` syn
 
 A world given a NaN/inf action, or whose joint state turns NaN/inf, is terminated and reset in that step with a
 reward of 0 (`nonfinite_buf`, counted in `Diagnostics/nonfinite_resets`), so training goes on with the others;
-`NonFiniteWatch` turns such a world into an error for evaluations and rollouts.
+`NonFiniteWatch` (sts_gym/envs/base/rollout_checks.py) turns such a world into an error for evaluations and
+rollouts.
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,71 +25,21 @@ from tensordict import TensorDict
 
 from sts_gym.envs.base.base_task import BaseTask
 from sts_gym.envs.base.rewards import RunningReturnScaler, bind_reward_terms
+from sts_gym.envs.base.rollout_checks import UnsupportedEvaluationOption
 from sts_gym.envs.base.terms import (
     TaskConfigError,
     bind_observation_terms,
     bind_termination_terms,
     check_noise_scales,
     check_robot_fields,
+    match_joints,
 )
 from sts_gym.robots.foot_contacts import FootContactError, FootSpheres, load_with_foot_spheres
 from sts_gym.sim.ids import body_id, joint_dof_adr, joint_qpos_adr, sensor_slice, site_id
 from sts_gym.utils import math as qmath
 from sts_gym.utils.actuation import action_scales
-from sts_gym.utils.errors import UserError
 
 GRAVITY = 9.81
-
-
-class NonFiniteStateError(UserError, RuntimeError):
-    """A world went NaN/inf during an evaluation or a rollout; the message names the world and the step."""
-
-
-class NonFiniteWatch:
-    """The first control step at which each world went non-finite, kept on the device; `check` raises naming it.
-
-    Call `record(env)` after every `env.step` and `check()` wherever the caller syncs with the host anyway.
-    """
-
-    def __init__(self, env: Humanoid):
-        self.first_step = torch.full((env.num_envs,), -1, dtype=torch.long, device=env.device)
-        self.steps = 0
-
-    def record(self, env: Humanoid) -> None:
-        self.first_step.masked_fill_(env.nonfinite_buf & (self.first_step < 0), self.steps)
-        self.steps += 1
-
-    def check(self) -> None:
-        """Raise NonFiniteStateError for the world that went non-finite first (one host sync)."""
-        seen = self.first_step >= 0
-        if not bool(seen.any()):
-            return
-        step = torch.where(seen, self.first_step, self.steps).min()
-        world = int(torch.nonzero(seen & (self.first_step == step))[0])
-        others = int(seen.sum()) - 1
-        also = f"; {others} other worlds did too" if others else ""
-        raise NonFiniteStateError(
-            f"world {world} (env index) went non-finite (a NaN/inf action or joint state) at control step "
-            f"{int(step)} of the rollout (counting from 0){also}: the policy or the simulation diverged"
-        )
-
-
-class UnsupportedEvaluationOption(UserError, ValueError):
-    """An evaluation option (a play.py flag) the task does not take."""
-
-
-def match_joints(patterns: str | Sequence[str], names: Sequence[str], where: str) -> list[bool]:
-    """Per joint of `names`, whether it matches one of `patterns` (regular expressions, in full); a UserError naming
-    `where` for a pattern that is not a regular expression or matches no joint (a typo would count nothing)."""
-    key = [patterns] if isinstance(patterns, str) else list(patterns)
-    try:
-        regexes = [re.compile(p) for p in key]
-    except (re.error, TypeError) as e:
-        raise UserError(f"{where}: {key!r} must be regular expressions over joint names ({e})") from None
-    unmatched = [p for p, r in zip(key, regexes) if not any(r.fullmatch(n) for n in names)]
-    if not key or unmatched:
-        raise UserError(f"{where}: {unmatched or key!r} match none of the actuated joints: {', '.join(names)}")
-    return [any(r.fullmatch(n) for r in regexes) for n in names]
 
 
 class Humanoid(BaseTask):
@@ -255,12 +205,8 @@ class Humanoid(BaseTask):
         self.cfg.noise.add_noise = False
 
     def evaluation_label(self, i: int = 0) -> str:
-        """What a rollout's summary says of world i's evaluation set-up (G1Sts: its lane and seat); "" here."""
+        """What a rollout's summary says of world i's evaluation set-up, for a task to fill in; "" here."""
         return ""
-
-    def video_seat(self, i: int = 0) -> tuple[int, float] | None:
-        """(geom id, top height in m) of a seat a video of world i places; None: the scene as compiled."""
-        return None
 
     # ------------------------------------------------------------------------------------------ state views
     @property

@@ -16,7 +16,8 @@ in that order; `noise.scales.<name>` (if set) is the uniform noise on that term'
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Mapping
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,3 +126,17 @@ def check_noise_scales(env: Any, scales_cfg: Any) -> None:
             f"cfg.noise.scales.{unknown[0]}: {type(env).__name__} has no observation term "
             f"{unknown[0]!r}; its terms: {', '.join(sorted(known))}"
         )
+
+
+def match_joints(patterns: str | Sequence[str], names: Sequence[str], where: str) -> list[bool]:
+    """Per joint of `names`, whether it matches one of `patterns` (regular expressions, in full); a UserError naming
+    `where` for a pattern that is not a regular expression or matches no joint (a typo would count nothing)."""
+    key = [patterns] if isinstance(patterns, str) else list(patterns)
+    try:
+        regexes = [re.compile(p) for p in key]
+    except (re.error, TypeError) as e:
+        raise UserError(f"{where}: {key!r} must be regular expressions over joint names ({e})") from None
+    unmatched = [p for p, r in zip(key, regexes) if not any(r.fullmatch(n) for n in names)]
+    if not key or unmatched:
+        raise UserError(f"{where}: {unmatched or key!r} match none of the actuated joints: {', '.join(names)}")
+    return [any(r.fullmatch(n) for r in regexes) for n in names]

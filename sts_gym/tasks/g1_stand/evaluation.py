@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from sts_gym.eval.output import output_place, output_stem, write_report, written
+from sts_gym.eval.output import checkpoint_and_files, write_report, written
 from sts_gym.eval.protocol import EvaluationProtocol
 from sts_gym.eval.rollout import default_resets
 from sts_gym.tasks.g1_stand.push_sweep import (
@@ -16,7 +16,6 @@ from sts_gym.tasks.g1_stand.push_sweep import (
     check_seconds,
     push_sweep,
 )
-from sts_gym.utils.policy_io import resolve_checkpoint
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -37,13 +36,10 @@ def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     forces = DEFAULT_FORCES if args.forces is None else check_forces(args.forces)
     check_seconds(args.seconds)
     resets = args.resets or default_resets(args.device, cpu=DEFAULT_CPU_RESETS)
-    ckpt = resolve_checkpoint(args, train_cfg)
-    print(f"[evaluate] checkpoint: {ckpt}")
-    stem = output_stem(
+    ckpt, out, stem = checkpoint_and_files(
         args,
-        ckpt,
+        train_cfg,
         seed,
-        int(train_cfg.seed),
         resets,
         "evaluation_push",
         after_resets=[
@@ -53,7 +49,6 @@ def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
             f"_seconds{args.seconds:g}" if args.seconds is not None else "",
         ],
     )
-    out = output_place(args, ckpt, stem)
     result = push_sweep(
         ckpt,
         task=args.task,

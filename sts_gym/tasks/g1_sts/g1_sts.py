@@ -142,7 +142,8 @@ class G1Sts(Humanoid):
     def evaluation_label(self, i: int = 0) -> str:
         return f"lane {int(self.lane[i])} (seat {float(self.seat_height[i]):.3f} m)"
 
-    def video_seat(self, i: int = 0) -> tuple[int, float] | None:
+    def video_seat(self, i: int = 0) -> tuple[int, float]:
+        """(geom id, top height in m) of world i's seat, where play.py's video places it."""
         return self.seat_geom, float(self.seat_height[i])
 
     def sample_reset_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

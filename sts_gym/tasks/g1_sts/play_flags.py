@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.envs.base.humanoid import UnsupportedEvaluationOption
+from sts_gym.envs.base.rollout_checks import UnsupportedEvaluationOption
 from sts_gym.tasks.g1_sts.poses.library import library_lanes
 from sts_gym.utils.overrides import apply_overrides
 from sts_gym.utils.play_flags import PlayFlag

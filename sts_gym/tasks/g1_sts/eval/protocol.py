@@ -9,12 +9,11 @@ from __future__ import annotations
 import argparse
 import math
 
-from sts_gym.eval.output import output_place, output_stem, written
+from sts_gym.eval.output import checkpoint_and_files, written
 from sts_gym.eval.protocol import EvaluationProtocol
 from sts_gym.eval.rollout import add_rollout_args, check_rollout_args, default_resets
 from sts_gym.tasks.g1_sts.constants import FEASIBLE_SEAT_RANGE
 from sts_gym.tasks.g1_sts.eval.trials import Protocol
-from sts_gym.utils.policy_io import resolve_checkpoint
 from sts_gym.utils.render import require_offscreen_gl
 
 
@@ -110,13 +109,10 @@ def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         require_offscreen_gl(instead="drop --figures")  # before the rollout it would render
     if not args.seat_heights:
         check_lanes_exist(args.task, args.lanes, args.overrides)
-    ckpt = resolve_checkpoint(args, train_cfg)
-    print(f"[evaluate] checkpoint: {ckpt}")
-    stem = output_stem(
+    ckpt, out, stem = checkpoint_and_files(
         args,
-        ckpt,
+        train_cfg,
         seed,
-        int(train_cfg.seed),
         resets,
         before_seed=[
             "_seats_" + "_".join(f"{h:.3f}" for h in args.seat_heights) if args.seat_heights else "",
@@ -125,7 +121,6 @@ def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         before_resets=[f"_lanes{args.lanes}" if args.lanes is not None and not args.seat_heights else ""],
         after_resets=[f"_steps{args.steps}" if args.steps is not None and args.steps != Protocol.steps else ""],
     )
-    out = output_place(args, ckpt, stem)
     result = evaluate(
         ckpt,
         task=args.task,
