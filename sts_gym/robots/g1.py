@@ -6,6 +6,10 @@ from __future__ import annotations
 from sts_gym.robots.foot_contacts import FootSpheres
 from sts_gym.robots.robot import HumanoidRobot, MirrorPair
 
+# Head site height standing straight (paper_protocol_figures.h_stand_m; our model's zero pose gives the same): the
+# robot's, so every G1 task reads it here.
+H_STAND = 1.3236
+
 _LEG = ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")
 _WAIST = ("waist_yaw", "waist_roll", "waist_pitch")
 _ARM = ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_roll", "wrist_pitch", "wrist_yaw")

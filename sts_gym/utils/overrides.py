@@ -146,12 +146,6 @@ def _backends() -> tuple[str, ...]:
     return tuple(BACKENDS)
 
 
-def _curriculum_modes() -> tuple[str, ...]:
-    from sts_gym.tasks.g1_sts.curriculum import MODES
-
-    return tuple(MODES)
-
-
 def _positive(v: Any) -> bool:
     return v > 0
 
@@ -162,7 +156,8 @@ def _choices(names: Callable[[], tuple[str, ...]]) -> Callable[[Any], bool]:
 
 _SEED = FieldRule(lambda v: -1 <= v <= MAX_SEED, f"-1 (random) or a seed in [0, {MAX_SEED}]")
 # The fields whose range or choices are plain, by their dotted path in the env config (a "train." prefix: in the
-# train config). A path a task's config does not have is not checked.
+# train config). A path a task's config does not have is not checked. A task adds the rules of its own fields
+# (`add_field_rules`) when its folder registers it.
 FIELD_RULES: dict[str, FieldRule] = {
     "seed": _SEED,
     "env.num_envs": FieldRule(_positive, "a positive number of envs"),
@@ -176,8 +171,6 @@ FIELD_RULES: dict[str, FieldRule] = {
     "sim.train_backend_cpu": FieldRule(
         _choices(_backends), "None or one of the simulator backends (warp, mujoco)", kinds=(str, _NONE)
     ),
-    "curriculum.mode": FieldRule(_choices(_curriculum_modes), "one of the curriculum modes (per_env, global)"),
-    "curriculum.final_condition_share": FieldRule(lambda v: 0 <= v <= 1, "a share in [0, 1] of the episodes"),
     "control.clip_actions": FieldRule(_positive, "a bound > 0"),
     "train.seed": _SEED,
     "train.runner.max_iterations": FieldRule(_positive, "an integer >= 1"),
@@ -195,6 +188,15 @@ FIELD_RULES: dict[str, FieldRule] = {
     "train.algorithm.entropy_coef": FieldRule(lambda v: v >= 0, "a number >= 0"),
     "train.algorithm.desired_kl": FieldRule(_positive, "a positive number, or None", kinds=(float, _NONE)),
 }
+
+
+def add_field_rules(rules: dict[str, FieldRule]) -> None:
+    """Check these fields too (a task's own, by their dotted path); a path that has a rule saying something else
+    is an error (the same rule again, as from a module imported twice, is not)."""
+    clash = [f for f, rule in rules.items() if f in FIELD_RULES and FIELD_RULES[f].says != rule.says]
+    if clash:
+        raise ValueError(f"field rules for {', '.join(clash)} are already set")
+    FIELD_RULES.update(rules)
 
 
 def _fits(value: Any, kinds: tuple[type, ...]) -> tuple[bool, Any]:

@@ -16,8 +16,8 @@ import torch
 from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.mdp.cop import FOOT_CONTACT_FORCE, support_hull_centroid
+from sts_gym.robots.g1 import H_STAND
 from sts_gym.sim.ids import geom_id, sensor_slice, site_id
-from sts_gym.tasks.g1_sts.constants import H_STAND
 from sts_gym.tasks.g1_sts.poses.library import PoseLibrary
 
 SEAT_OUT_OF_THE_WAY = (0.0, 0.0, -5.0)  # m: where the scene's seat goes, far below the floor

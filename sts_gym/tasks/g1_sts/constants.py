@@ -3,10 +3,11 @@
 
 from __future__ import annotations
 
+# The G1's head site height standing straight (sts_gym/robots/g1.py), here beside the figures derived from it.
+from sts_gym.robots.g1 import H_STAND
+
 __all__ = ["FEASIBLE_SEAT_RANGE", "HEAD_GATE", "H_STAND", "LANE0_SEAT_TOP", "LANE_OFFSETS"]
 
-# Head site height standing straight (paper_protocol_figures.h_stand_m; our model's zero pose gives the same).
-H_STAND = 1.3236
 # The paper's head gate (paper_protocol_figures.head_gate_m): 0.96 h_stand, which equals the seated head height of
 # the lowest chair plus 85% of its rise. G1Sts derives its training gate from its own pose library instead
 # (curriculum.gate_rise_fraction of the library's lane-0 rise).
