@@ -160,7 +160,8 @@ class RolloutViewer:
 
     def _copy_state(self) -> None:
         m, d, sim = self.model, self.data, self.env.sim
-        seat = self.env.video_seat(self.world)
+        video_seat = getattr(self.env, "video_seat", None)  # a task with a seat per world (G1Sts) places it
+        seat = None if video_seat is None else video_seat(self.world)
         if seat is not None:
             geom, top = seat
             m.geom_pos[geom, 2] = top - m.geom_size[geom, 2]
