@@ -20,7 +20,7 @@ k beta_step, beta_min), and the chairs of Table 1's row for F(k). Two ways to mo
 Per-step call order in the env (all on the device, no host sync)::
 
     cur.record_head_height(head_h)          # every step, after physics
-    cur.count_final_condition_steps()      # every training step, before the episodes end
+    cur.count_final_condition_steps()       # every training step, before the episodes end
     cur.update(done, certified)             # once termination / time-out flags are known
     cur.begin_episodes(reset)               # the condition of the next episode of the envs being reset
     cur.reset_envs(done)                    # when the done envs are reset
@@ -95,8 +95,9 @@ class AssistCurriculum:
     arguments; unknown config attributes are ignored, unknown keyword arguments are an error.
 
     Device state, updated in place (references held by the env stay valid): ``level`` (N,) long; ``f_max`` and
-    ``beta_max`` (N,) float, the values of each env's level; for ``mode="global"`` also the window of finished
-    episodes (``window_buf``, ``window_ptr``, ``window_count``), ``num_passes`` and ``pass_rate``.
+    ``beta_max`` (N,) float, the values of each env's level (the top level's during a probe); ``probe`` and
+    ``passed_once`` (N,) bool; ``final_condition_env_steps``, a 0-dim count; for ``mode="global"`` also the window
+    of finished episodes (``window_buf``, ``window_ptr``, ``window_count``), ``num_passes`` and ``pass_rate``.
     """
 
     def __init__(self, num_envs: int, device: torch.device | str = "cpu", cfg: Any = None, **kwargs: Any):
