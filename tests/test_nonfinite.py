@@ -169,7 +169,8 @@ def blow_up(monkeypatch):
     monkeypatch.setattr(G1Sts, "apply_external_forces", blow_up_at_step_3)
 
 
-def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy, tmp_path, capsys):
+def _evaluate_stops_at_world_1_step_3(tmp_path, capsys, *flags: str) -> None:
+    """evaluate.py on 2 trials of 20 steps: one `error:` line naming world 1 at control step 3, exit 2, no table."""
     with pytest.raises(SystemExit) as e:
         evaluate_main(
             [
@@ -181,6 +182,7 @@ def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy
                 "1",
                 "--steps",
                 "20",
+                *flags,
                 "--logdir",
                 str(tmp_path),
                 "--out",
@@ -195,6 +197,10 @@ def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy
         .startswith("error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
     )
     assert not (tmp_path / "eval").exists()
+
+
+def test_evaluate_stops_naming_the_world_and_step_and_writes_no_table(nan_policy, tmp_path, capsys):
+    _evaluate_stops_at_world_1_step_3(tmp_path, capsys)
 
 
 def test_play_stops_naming_the_world_and_step(nan_policy, tmp_path):
@@ -219,33 +225,7 @@ def test_play_stops_naming_the_world_and_step(nan_policy, tmp_path):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_evaluate_stops_at_a_world_whose_simulation_blew_up(blow_up, backend, tmp_path, capsys):
     """MuJoCo C's auto-reset used to put the world back at its default standing pose: a success at 0.1 s."""
-    with pytest.raises(SystemExit) as e:
-        evaluate_main(
-            [
-                "--device",
-                "cpu",
-                "--lanes",
-                "2",
-                "--resets",
-                "1",
-                "--steps",
-                "20",
-                "--backend",
-                backend,
-                "--logdir",
-                str(tmp_path),
-                "--out",
-                str(tmp_path / "eval"),
-            ]
-        )
-    assert e.value.code == 2
-    assert (
-        capsys.readouterr()
-        .err.strip()
-        .splitlines()[-1]
-        .startswith("error: world 1 (env index) went non-finite (a NaN/inf action or joint state) at control step 3")
-    )
-    assert not (tmp_path / "eval").exists()
+    _evaluate_stops_at_world_1_step_3(tmp_path, capsys, "--backend", backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
