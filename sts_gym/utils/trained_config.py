@@ -4,7 +4,9 @@
 from the task's config and `--set`, so a policy trained with other physics (other foot contacts, gains, joint
 friction, time step) would silently be rolled out on the wrong robot: they warn, and say which `--set` matches.
 Only fields present in both configs are compared, so a run saved by an older version (without a newer field)
-raises no alarm for it.
+raises no alarm for it. A task's `trained_equivalents` names saved values that roll out as its config does (each
+entry: the saved values, all of which must be there, and why they are the same physics): such a difference is
+reported as a note, with its reason, and not as another robot.
 """
 
 from __future__ import annotations
@@ -68,12 +70,26 @@ def _effective(cfg: dict) -> dict:
     return {**cfg, "control": control}
 
 
+def _equivalence_notes(saved: dict, env_cfg: Any) -> dict[str, str]:
+    """{key: why} for each field of the task's `trained_equivalents` entries whose saved values `saved` holds, every
+    one of them."""
+    saved_leaves = {key.removeprefix("."): value for key, value in _leaves(saved, "").items()}
+    notes: dict[str, str] = {}
+    for entry in getattr(env_cfg, "trained_equivalents", None) or []:
+        trained = entry["trained"]
+        if all(key in saved_leaves and saved_leaves[key] == value for key, value in trained.items()):
+            notes.update(dict.fromkeys(trained, entry["why"]))
+    return notes
+
+
 def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
     """[{"key", "trained", "now"}] for each compared field whose value in the checkpoint's saved env config differs
-    from `env_cfg`'s (empty when nothing is saved beside it)."""
+    from `env_cfg`'s (empty when nothing is saved beside it), with "equivalent": why, where the task's
+    `trained_equivalents` says the saved value rolls out as the config's does."""
     saved = saved_env_cfg(checkpoint)
     if saved is None:
         return []
+    notes = _equivalence_notes(saved, env_cfg)
     saved, now = _effective(saved), _effective(_plain(env_cfg))
     out = []
     for section, fields in COMPARED.items():
@@ -83,13 +99,29 @@ def trained_config_differences(checkpoint: Path, env_cfg: Any) -> list[dict]:
             if fields is not None and key.split(".", 1)[1] not in fields:
                 continue
             if trained_leaves[key] != now_leaves[key]:
-                out.append({"key": key, "trained": trained_leaves[key], "now": now_leaves[key]})
+                found = {"key": key, "trained": trained_leaves[key], "now": now_leaves[key]}
+                out.append({**found, "equivalent": notes[key]} if key in notes else found)
     return out
 
 
 def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> list[dict]:
-    """Print a warning listing the differences (and the `--set` flags that match the training); returns them."""
-    differences = trained_config_differences(checkpoint, env_cfg)
+    """Print a warning listing the differences (and the `--set` flags that match the training), and a note of those
+    the task rolls out as trained; returns them all."""
+    found = trained_config_differences(checkpoint, env_cfg)
+    saved_file = Path(checkpoint).parent / SAVED_ENV_CFG
+    equivalent = [d for d in found if "equivalent" in d]
+    if equivalent:
+        print(
+            f"[{tool}] note: {saved_file} names other values than this rollout's that the task rolls out the same "
+            f"way:\n"
+            + "\n".join(
+                f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}: "
+                f"{d['equivalent']}"
+                for d in equivalent
+            ),
+            file=sys.stderr,
+        )
+    differences = [d for d in found if "equivalent" not in d]
     if differences:
         lines = [
             f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
@@ -99,13 +131,13 @@ def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> li
         if any(d["key"] == "control.action_scale" for d in differences) and env_cfg.control.action_scale_by_joint:
             flags += " " + _set_flag("control.action_scale_by_joint", {})  # the trained scales are the whole list
         print(
-            f"[{tool}] WARNING: {Path(checkpoint).parent / SAVED_ENV_CFG} says this policy was trained on another "
+            f"[{tool}] WARNING: {saved_file} says this policy was trained on another "
             f"robot than the one it is about to run on:\n"
             + "\n".join(lines)
             + f"\n[{tool}] to roll it out as trained, add: {flags}",
             file=sys.stderr,
         )
-    return differences
+    return found
 
 
 def _set_flag(key: str, value: Any) -> str:
