@@ -4,6 +4,7 @@ the evaluation mode's fixed pushes, one force per env) and evaluate.py's push sw
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -64,8 +65,29 @@ def test_resets_start_at_standing_references(env):
     assert (env.dof_pos - ref[:, env.qpos_idx]).abs().max() <= env.cfg.init.joint_noise + 1e-6
     torch.testing.assert_close(env.q_ref, ref[:, env.qpos_idx])
     assert (env.head_height - env.head_ref).abs().max() < 0.05
-    seat = env.mj_model.geom(env.cfg.asset.seat_geom).id
-    assert env.mj_model.geom_contype[seat] == 0 and env.mj_model.geom_conaffinity[seat] == 0
+
+
+def test_the_scene_is_a_bare_floor(env):
+    m = env.mj_model
+    names = [m.body(i).name for i in range(m.nbody)] + [m.geom(i).name for i in range(m.ngeom)]
+    assert not [n for n in names + [m.sensor(i).name for i in range(m.nsensor)] if "seat" in n or "chair" in n]
+    robot = m.body_rootid == m.body_rootid[env.root_body]
+    world = [m.geom(g).name for g in range(m.ngeom) if not robot[m.geom_bodyid[g]]]
+    assert world == ["floor"]  # the only thing besides the robot
+    assert env.cfg.asset.scene_xml.endswith("resources/robots/g1/scene_floor.xml")
+
+
+def test_the_task_folder_imports_no_other_tasks_config():
+    folder = Path(STS_GYM_ROOT) / "sts_gym" / "tasks" / "g1_stand"
+    imported = []
+    for path in sorted(folder.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                imported.append(node.module or "")
+            elif isinstance(node, ast.Import):
+                imported += [a.name for a in node.names]
+    others = [n for n in imported if n.startswith("sts_gym.tasks.") and not n.startswith("sts_gym.tasks.g1_stand")]
+    assert not [n for n in others if n.endswith("_config")], others
 
 
 def test_a_push_acts_on_the_pelvis_with_its_levels_force_for_its_duration(env):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -34,7 +35,42 @@ def _run_folder(tmp_path: Path, **asset_control) -> Path:
 @pytest.mark.parametrize("task", ["g1_sts", "g1_stand"])
 def test_the_shipped_policies_match_their_tasks(task):
     cfg, _ = task_registry.get_cfgs(task)
-    assert trained_config_differences(SHIPPED / task / "model.pt", cfg) == []
+    assert [d for d in trained_config_differences(SHIPPED / task / "model.pt", cfg) if "equivalent" not in d] == []
+
+
+def _g1_stand_run(tmp_path: Path, **saved_asset) -> Path:
+    """A run folder holding the shipped g1_stand checkpoint and its saved env config with `saved_asset`'s fields
+    set (None: left out)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(SHIPPED / "g1_stand" / "model.pt", run / "model_95.pt")
+    saved = json.loads((SHIPPED / "g1_stand" / "env_cfg.json").read_text())
+    for key, value in saved_asset.items():
+        if value is None:
+            saved["asset"].pop(key, None)
+        else:
+            saved["asset"][key] = value
+    (run / "env_cfg.json").write_text(json.dumps(saved))
+    return run / "model_95.pt"
+
+
+def test_a_trained_scene_the_task_rolls_out_the_same_way_is_a_note_not_a_warning(tmp_path, capsys):
+    cfg, _ = task_registry.get_cfgs("g1_stand")
+    ckpt = _g1_stand_run(tmp_path, scene_xml="{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml", seat_geom="seat")
+    (found,) = warn_if_trained_differently(ckpt, cfg, "evaluate")
+    assert found["key"] == "asset.scene_xml" and "non-colliding and 5 m below the floor" in found["equivalent"]
+    err = capsys.readouterr().err
+    assert "[evaluate] note:" in err and "scene_sts.xml" in err and "WARNING" not in err and "--set" not in err
+
+
+def test_the_same_scene_without_the_seat_switched_off_is_another_robot(tmp_path, capsys):
+    cfg, _ = task_registry.get_cfgs("g1_stand")
+    ckpt = _g1_stand_run(tmp_path, scene_xml="{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml", seat_geom=None)
+    (found,) = warn_if_trained_differently(ckpt, cfg, "evaluate")
+    assert found["key"] == "asset.scene_xml" and "equivalent" not in found
+    err = capsys.readouterr().err
+    assert "[evaluate] WARNING" in err and "note:" not in err
+    assert err.rstrip().endswith("--set 'asset.scene_xml={STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml'")
 
 
 def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):

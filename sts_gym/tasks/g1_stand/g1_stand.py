@@ -17,10 +17,8 @@ from sts_gym import STS_GYM_ROOT
 from sts_gym.envs.base.humanoid import Humanoid
 from sts_gym.envs.mdp.cop import FOOT_CONTACT_FORCE, support_hull_centroid
 from sts_gym.robots.g1 import H_STAND
-from sts_gym.sim.ids import geom_id, sensor_slice, site_id
+from sts_gym.sim.ids import sensor_slice, site_id
 from sts_gym.tasks.g1_sts.poses.library import PoseLibrary
-
-SEAT_OUT_OF_THE_WAY = (0.0, 0.0, -5.0)  # m: where the scene's seat goes, far below the floor
 
 
 class PushCurriculum:
@@ -62,12 +60,6 @@ class G1Stand(Humanoid):
         self.reset()
 
     # ------------------------------------------------------------------------------------------ set-up
-    def configure_model(self, mjm) -> None:
-        super().configure_model(mjm)
-        seat = geom_id(mjm, self.cfg.asset.seat_geom)  # a bare floor: no seat to touch or to see
-        mjm.geom_contype[seat] = mjm.geom_conaffinity[seat] = 0
-        mjm.geom_pos[seat] = SEAT_OUT_OF_THE_WAY
-
     def _init_task(self) -> None:
         mjm, a, dev, n = self.mj_model, self.cfg.asset, self.device, self.num_envs
         self.poses = PoseLibrary.load(

@@ -1,7 +1,7 @@
 """G1 standing balance under random pelvis pushes (g1_stand): the worked example of a task on `Humanoid`.
 
 The robot is the G1 of sts_gym/robots/g1.py (the paper's gains and released actuation), as g1_sts's; the task adds
-its scene use, resets, pushes, terminations and rewards.
+its scene (a bare floor), resets, pushes, terminations and rewards.
 """
 
 from __future__ import annotations
@@ -10,10 +10,23 @@ from sts_gym.envs.base.humanoid_config import HumanoidCfg, HumanoidCfgPPO
 from sts_gym.envs.base.rewards import RewardTerm
 from sts_gym.envs.base.terms import TerminationTerm
 from sts_gym.robots.g1 import G1
-from sts_gym.tasks.g1_sts.g1_sts_config import G1StsCfg
 
 
 class G1StandCfg(HumanoidCfg):
+    # Saved configs that roll out as this one does (sts_gym/utils/trained_config.py notes them, with why, instead of
+    # warning): the sit-to-stand scene with G1Stand's `seat_geom` switched off is the bare floor's physics.
+    trained_equivalents = [
+        {
+            "trained": {
+                "asset.scene_xml": "{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml",
+                "asset.seat_geom": "seat",
+            },
+            "why": "that scene's seat was non-colliding and 5 m below the floor (asset.seat_geom), so the robot "
+            "stood on the same bare floor (the push sweep's trials are the same on both scenes, in MuJoCo C and in "
+            "MuJoCo Warp on the CPU)",
+        }
+    ]
+
     class env(HumanoidCfg.env):
         num_envs = 4096
         num_actions = G1.num_actions
@@ -22,16 +35,19 @@ class G1StandCfg(HumanoidCfg):
         log_interval = 24  # steps between published statistics (one rsl-rl rollout)
 
     class asset(G1.asset_cfg(), HumanoidCfg.asset):
-        # The sit-to-stand scene, whose robot the pose library is fingerprinted against; G1Stand switches the
-        # seat's collisions off and sinks it below the floor on the host model, so the robot stands on a bare floor.
-        seat_geom = "seat"
-        pose_library = G1StsCfg.asset.pose_library
+        # The G1 on a bare floor: the robot's model file and sensors, no chair.
+        scene_xml = "{STS_GYM_ROOT}/resources/robots/g1/scene_floor.xml"
+        # The G1's pose library, whose standing references the resets start from (checked against the robot by its
+        # fingerprint, which covers the robot and not the scene).
+        pose_library = "{STS_GYM_ROOT}/resources/robots/g1/poses/g1_sts_poses.npz"
 
     class init:
         joint_noise = 0.03  # rad, uniform on every joint of the sampled standing reference (kept inside the ranges)
 
     class control(G1.control_cfg(), HumanoidCfg.control):
-        target_limit_margin = G1StsCfg.control.target_limit_margin
+        # PD targets stop this far (rad) inside each joint's range, as g1_sts's do: a target on the limit rests the
+        # joint on MuJoCo's soft limit, past the range.
+        target_limit_margin = 0.02
         # Fixed action bound: g1_sts's final curriculum level (the paper's released checkpoint), so what g1_stand
         # learns and survives is under the authority a finished sit-to-stand policy stands with.
         beta_max = 0.6
