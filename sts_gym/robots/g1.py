@@ -98,10 +98,11 @@ def _mirror(joints: tuple[str, ...]) -> tuple[MirrorPair, ...]:
     )
 
 
-# The paper's G1: released model, gains as trained, armature and friction as released.
+# The paper's G1: released model, gains as trained, armature and friction as released, on a bare floor (a task with
+# furniture names its own scene, e.g. g1_sts's chair).
 G1 = HumanoidRobot(
     name="g1",
-    scene_xml="{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml",
+    scene_xml="{STS_GYM_ROOT}/resources/robots/g1/scene_floor.xml",
     joint_names=G1_JOINTS,
     action_scale=G1_ACTION_SCALE,
     kp=PAPER_KP,

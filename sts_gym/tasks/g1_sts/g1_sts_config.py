@@ -24,6 +24,7 @@ class G1StsCfg(HumanoidCfg):
         the sole corners; mirror_pairs by limb group, of which rewards.symmetry_joints picks), and the scene's
         chair and the pose library."""
 
+        scene_xml = "{STS_GYM_ROOT}/resources/robots/g1/scene_sts.xml"  # the G1 beside the chair
         waist_yaw_joint = G1.yaw_joints[0]
         floor_geom = "floor"  # with the seat: the environment geoms whose contacts with non-foot links are braces
         seat_geom = "seat"
