@@ -55,8 +55,13 @@ def test_get_load_path_errors(tmp_path):
     _make_run(tmp_path, "2026-01-01_10-00-00_empty")
     with pytest.raises(FileNotFoundError, match="No run in .* has a model_"):
         get_load_path(str(tmp_path))
-    with pytest.raises(FileNotFoundError, match="has no model_<it>.pt checkpoint"):
+    with pytest.raises(FileNotFoundError, match="has no model_<it>.pt checkpoint.*Pick another run"):
         get_load_path(str(tmp_path), load_run="2026-01-01_10-00-00_empty")
+    release = tmp_path / "release"  # a folder like resources/policies/<task>/, named by path
+    release.mkdir()
+    (release / "model.pt").write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="holds model.pt, a released policy: leave out --load_run"):
+        get_load_path(str(tmp_path), load_run=str(release))
     _make_run(tmp_path, "2026-01-02_10-00-00_b", [1, 2])
     with pytest.raises(FileNotFoundError, match=r"model_3.pt not found.*Available iterations: \[1, 2\]"):
         get_load_path(str(tmp_path), checkpoint=3)

@@ -100,9 +100,16 @@ def get_load_path(root: str, load_run: str | int | None = -1, checkpoint: int | 
     its = list_checkpoints(run_dir)
     if checkpoint is None or checkpoint == -1:
         if not its:
+            # A release folder (resources/policies/<task>/) holds model.pt, which the scripts load when no run is named.
+            release = (
+                " It holds model.pt, a released policy: leave out --load_run and --checkpoint to use the task's own, "
+                "or copy it into a run folder as model_<it>.pt."
+                if os.path.isfile(os.path.join(run_dir, "model.pt"))
+                else " Pick another run with --load_run."
+            )
             raise CheckpointNotFoundError(
-                f"Run folder {run_dir!r} has no model_<it>.pt checkpoint "
-                f"(contents: {sorted(os.listdir(run_dir))}). Pick another run with --load_run."
+                f"Run folder {run_dir!r} has no model_<it>.pt checkpoint (contents: {sorted(os.listdir(run_dir))})."
+                + release
             )
         problems = []
         for it in reversed(its):
