@@ -113,27 +113,18 @@ def warn_if_trained_differently(checkpoint: Path, env_cfg: Any, tool: str) -> li
     if equivalent:
         print(
             f"[{tool}] note: {saved_file} names other values than this rollout's that the task rolls out the same "
-            f"way:\n"
-            + "\n".join(
-                f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}: "
-                f"{d['equivalent']}"
-                for d in equivalent
-            ),
+            f"way:\n" + "\n".join(f"{_difference_line(d)}: {d['equivalent']}" for d in equivalent),
             file=sys.stderr,
         )
     differences = [d for d in found if "equivalent" not in d]
     if differences:
-        lines = [
-            f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
-            for d in differences
-        ]
         flags = " ".join(_set_flag(d["key"], d["trained"]) for d in differences)
         if any(d["key"] == "control.action_scale" for d in differences) and env_cfg.control.action_scale_by_joint:
             flags += " " + _set_flag("control.action_scale_by_joint", {})  # the trained scales are the whole list
         print(
             f"[{tool}] WARNING: {saved_file} says this policy was trained on another "
             f"robot than the one it is about to run on:\n"
-            + "\n".join(lines)
+            + "\n".join(_difference_line(d) for d in differences)
             + f"\n[{tool}] to roll it out as trained, add: {flags}",
             file=sys.stderr,
         )
@@ -150,6 +141,10 @@ def _set_flag(key: str, value: Any) -> str:
         except (ValueError, SyntaxError):
             text = value
     return "--set " + shlex.quote(f"{key}={text}")
+
+
+def _difference_line(d: dict) -> str:
+    return f"  {d['key']}: trained with {_short(d['trained'])}, this rollout uses {_short(d['now'])}"
 
 
 def _short(value: Any) -> str:
