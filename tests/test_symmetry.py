@@ -143,14 +143,16 @@ def test_a_pair_sign_or_a_missing_pair_that_the_model_contradicts_is_an_error(en
 
 # ---------------------------------------------------------------------------------------------- (2) mirrored states
 def put_mirrored_states(env, pose: str, seed: int, tilt: float = 0.05) -> torch.Tensor:
-    """World 0: a pose-library pose (seated or standing) of world 0's chair, turned by a random small rotation,
+    """World 0: a pose-library pose (seated or standing) drawn from `seed`, turned by a random small rotation,
     with random base and joint velocities and PD targets; world 1: its mirror image on the same chair. Returns the
     actions world 0 last took (world 1's are their mirror image)."""
     g = torch.Generator().manual_seed(seed)
     all_envs = torch.ones(N, dtype=torch.bool)
     env.reset()
-    env.pose_idx[:] = env.pose_idx[0]  # the same chair for both
-    env.lane[:] = env.lane[0]
+    # The same library pose for both, drawn from `seed` alone, so that a state does not depend on the tests before.
+    i = int(torch.randint(len(env.poses), (1,), generator=g))
+    env.pose_idx[:] = i
+    env.lane[:] = env.poses.lane[i]
     env.on_reset(all_envs)
     library = env.poses.seated_qpos if pose == "seated" else env.poses.standing_qpos
     q = library[env.pose_idx[0]].clone()
@@ -237,12 +239,13 @@ def check_mirrored_state(env, pose: str, seed: int, forward_tol: dict, step_tol:
 # torso's and waist links' COMs lie 0.02-0.34 mm off the centre line), the left foot's inner toe capsule tilted and
 # 0.5 mm further out than its mirror (left_foot1_collision against right_foot7_collision), and the contact solver's
 # finite tolerance. They move the accelerations and contact forces, and after a step every velocity, a little.
-# Largest gaps measured over STATES (MuJoCo C), the tolerances about 2x: after forward() acc 0.091 m/s^2 (the
-# torso's angular acceleration reaches 100-200 rad/s^2 in these crafted states), touch_force 0.009 (100 N),
-# cop_offset 1.1 mm, all else < 1e-5; after a control step acc 0.005, touch_force 0.0012, cop_offset 0.24 mm,
-# dof_vel 0.0016 rad/s, gyro 0.0015 rad/s, dof_pos 5e-5 rad.
-SYMMETRIC_FORWARD_TOL = {"acc": 0.2, "touch_force": 0.02, "cop_offset": 2.5e-3}
-SYMMETRIC_STEP_TOL = {"acc": 0.02, "touch_force": 5e-3, "cop_offset": 1e-3}
+# Largest gaps measured over STATES (MuJoCo C), the tolerances about 2x: after forward() acc 0.16 m/s^2 (the
+# torso's angular acceleration reaches 100-200 rad/s^2 in these crafted states), touch_force 0.013 (100 N),
+# cop_offset 0.4 mm, all else < 1e-4; after a control step acc 0.020, dof_vel 0.011 rad/s (both on the seated pose
+# of seed 2), touch_force 0.0012, gyro 0.0015 rad/s, all else < 1e-3. A wrong sign or pair in the mirror moves a
+# term by its own size (joint velocities here are about 0.5 rad/s), far above these.
+SYMMETRIC_FORWARD_TOL = {"acc": 0.35, "touch_force": 0.03, "cop_offset": 1e-3}
+SYMMETRIC_STEP_TOL = {"acc": 0.05, "dof_vel": 0.025, "touch_force": 5e-3, "cop_offset": 1e-3}
 SYMMETRIC_STEP_ATOL = 5e-3
 
 
@@ -259,15 +262,16 @@ def test_a_mirrored_state_gives_the_mirrored_observation_where_the_model_is_symm
 # - the IMU site lies 2.24 mm right of the torso's centre line (imu_in_torso, y = -0.00224), so world 1's
 #   accelerometer sits 4.5 mm from the mirror image of world 0's and reads alpha x r + w x (w x r) more: with the
 #   random joint velocities here the torso's angular acceleration reaches 100-200 rad/s^2: acc differs by up to
-#   1.1 m/s^2 after forward() and 0.061 after a control step (0.091 and 0.005 without the offset);
+#   1.8 m/s^2 after forward() and 0.10 after a control step (0.16 and 0.020 without the offset);
 # - the sole's touch zones split each foot 0.5 mm left of its centre line (y = +0.0005 in the foot frame), and the
 #   centre capsule (left/right_foot4_collision, y = 0) touches the floor on that line: its load goes to each
 #   foot's *_right_touch zone, the inner corner of the left foot and the outer corner of the right one. A corner's
-#   reading then differs by up to that capsule's load (measured: 0.91, i.e. 91 N, on these crafted states), the
-#   COP, built from the zones' centres, by its lever (19 mm), and the support-hull centroid by a corner counted in
-#   one world only (22 mm). Measured over STATES, the tolerances about 2x; dof_vel after a step: 0.0034 rad/s.
-FORWARD_TOL = {"acc": 2.0, "touch_force": 1.5, "cop_offset": 0.015, "hull_offset": 0.04}
-STEP_TOL = {"acc": 0.15, "touch_force": 1.5, "cop_offset": 0.04, "hull_offset": 0.04}
+#   reading then differs by up to that capsule's load (measured: 1.26, i.e. 126 N, on these crafted states), the
+#   COP, built from the zones' centres, by its lever (6 mm after forward(), 13 mm after a step), and the
+#   support-hull centroid by a corner counted in one world only (23 mm). Measured over STATES, the tolerances about
+#   2x; dof_vel after a step: 0.011 rad/s.
+FORWARD_TOL = {"acc": 3.5, "touch_force": 2.5, "cop_offset": 0.015, "hull_offset": 0.05}
+STEP_TOL = {"acc": 0.25, "dof_vel": 0.025, "touch_force": 1.0, "cop_offset": 0.03, "hull_offset": 0.04}
 STEP_ATOL = 1e-2
 
 
