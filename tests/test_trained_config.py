@@ -96,11 +96,12 @@ def test_action_scales_compare_by_value_whichever_way_they_were_given(tmp_path, 
     ckpt = _run_folder(tmp_path, control__action_scale=doubled, control__action_scale_by_joint={})
     (found,) = trained_config_differences(ckpt, cfg)
     assert found["key"] == "control.action_scale" and found["trained"] == doubled
-    cfg.control.action_scale_by_joint = {"waist_pitch_joint": now[waist]}
+    by_joint = dict(cfg.control.action_scale_by_joint)
+    cfg.control.action_scale_by_joint = {**by_joint, "waist_pitch_joint": now[waist]}
     warn_if_trained_differently(ckpt, cfg, "play")
     err = capsys.readouterr().err.rstrip()
     assert "--set 'control.action_scale=[" in err and err.endswith("--set 'control.action_scale_by_joint={}'")
-    cfg.control.action_scale_by_joint = {"waist_pitch_joint": doubled[waist]}  # the same scales, given by name
+    cfg.control.action_scale_by_joint = {**by_joint, "waist_pitch_joint": doubled[waist]}  # the same, by name
     assert trained_config_differences(ckpt, cfg) == []
 
 
