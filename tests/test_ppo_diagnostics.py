@@ -61,7 +61,12 @@ def test_the_update_reports_how_far_it_moved_the_policy(tmp_path):
 
 def test_the_learn_loop_logs_both_to_tensorboard(tmp_path):
     runner = _runner(tmp_path)
-    runner.learn(1)
+    runner.learn(3)
     acc = EventAccumulator(runner.logger.log_dir)
     acc.Reload()
-    assert {"Loss/kl", "Loss/clip_fraction"} <= set(acc.Tags()["scalars"])
+    tags = acc.Tags()["scalars"]
+    assert {"Loss/kl", "Loss/clip_fraction"} <= set(tags)
+    # On the disk as soon as learn() returns, the last iteration included: the writer is closed (torch's close()
+    # drops its file writers), not left to its own thread, which a busy CPU can leave behind the read.
+    assert runner.logger.writer.all_writers is None
+    assert {tag: acc.Scalars(tag)[-1].step for tag in tags} == dict.fromkeys(tags, 2)

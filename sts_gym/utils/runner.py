@@ -18,6 +18,7 @@ from contextlib import contextmanager
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
+from torch.utils.tensorboard import SummaryWriter
 
 from sts_gym.utils.checkpoints import NETWORK_KEYS, CheckpointError, atomic_write, read_checkpoint, state_mismatch
 
@@ -114,6 +115,7 @@ class StsRunner(OnPolicyRunner):
                 )
             finally:
                 del self.logger.log  # back to Logger.log
+                self._close_tensorboard_writer()
 
     def _stop_reason(self, received: list[int], budget: TimeBudget | None) -> str | None:
         """Why to stop now, or ``None``; under torchrun all ranks agree, so they leave the loop together."""
@@ -138,6 +140,13 @@ class StsRunner(OnPolicyRunner):
         self.save(path)
         self.logger.stop_logging_writer()
         return path
+
+    def _close_tensorboard_writer(self) -> None:
+        """rsl-rl's stop ends only a W&B or Neptune run, but TensorBoard's writer (which theirs subclass) writes
+        its events from a queue in a thread of its own: unclosed, the last iterations' scalars can miss the file.
+        A later add_scalar opens the file again."""
+        if isinstance(self.logger.writer, SummaryWriter):
+            self.logger.writer.close()
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint plus the env state and the learning rate, written atomically."""
