@@ -133,7 +133,8 @@ class StsRunner(OnPolicyRunner):
         return None
 
     def _save_final_checkpoint(self) -> str | None:
-        """The end of rsl-rl's learn(): the last checkpoint, then the log writer closed."""
+        """The end of rsl-rl's learn() on an early stop: the last checkpoint, then rsl-rl's writer stop (learn()'s
+        `finally` closes TensorBoard's writer, on this path and the normal one)."""
         if self.logger.writer is None:
             return None
         path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
