@@ -147,6 +147,16 @@ def test_holding_torque_scales_with_gravity(env):
         assert 1.7 < heavy[j] / normal[j] < 2.3, (name, normal[j], heavy[j])
 
 
+def test_holding_torque_is_measured_at_its_own_step_whatever_the_task_steps(env):
+    """A task that steps its physics at 4 ms gets the load measured at 2 ms, and keeps its own step."""
+    ref = env.poses.standing_qpos[:1].cpu().numpy()
+    fine = holding_torques(env.mj_model, ref, hold_s=0.4)[0]
+    coarse_model = env.mj_model.__copy__()
+    coarse_model.opt.timestep = 0.004
+    np.testing.assert_allclose(holding_torques(coarse_model, ref, hold_s=0.4)[0], fine)
+    assert coarse_model.opt.timestep == 0.004
+
+
 class _ModelOnly(Humanoid):
     """A task's model loading (load_model, compile_scene, configure_model) without building a simulator."""
 

@@ -1,9 +1,10 @@
 """g1_sts's rewards pinned: the per-term sums of a short fixed CPU trajectory, as the code gave them before the
 reward terms became one spec each (RewardTerm). A change to any weight, stage, coefficient or term function, or
-to the return scaler, moves these numbers. They were taken before g1_sts doubled the waist pitch's action scale
-and turned `pelvis_pitch` and `action_excess` on, and before `pose` went from 2 to 4: the test sets those back, so
-it still pins every other term (`action_excess` has its own test). The physics is part of the trajectory: these
-are the sums on the G1 model that collides with itself, with the armature's constants recomputed."""
+to the return scaler, moves these numbers. They were taken before g1_sts raised its action scales by joint and
+turned `pelvis_pitch` and `action_excess` on, before `pose` went from 2 to 4, and at the paper's 2 ms x 10
+physics step: the test sets those back, so it still pins every other term (`action_excess` has its own test).
+The physics is part of the trajectory: these are the sums on the G1 model that collides with itself, with the
+armature's constants recomputed."""
 
 from __future__ import annotations
 
@@ -49,6 +50,7 @@ def test_g1_sts_reward_sums_are_pinned():
     cfg.rewards.terms.pelvis_pitch.weight = 0.0
     cfg.rewards.terms.action_excess.weight = 0.0
     cfg.rewards.terms.pose.weight = 2.0
+    cfg.sim.dt, cfg.sim.substeps = 0.002, 10
     args = get_args(["--num_envs", "2", "--device", "cpu", "--seed", "3"])
     env, _ = task_registry.make_env("g1_sts", args=args, env_cfg=cfg)
     q = env.sim.qpos.clone()

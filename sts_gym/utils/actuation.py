@@ -40,15 +40,24 @@ def steady_authority(kp: np.ndarray, action_scale: np.ndarray, beta: float) -> n
 
 
 def holding_torques(
-    mjm: mujoco.MjModel, qpos_refs: np.ndarray, hold_s: float = 1.0, stiff_kp: float = 2000.0, stiff_kv: float = 100.0
+    mjm: mujoco.MjModel,
+    qpos_refs: np.ndarray,
+    hold_s: float = 1.0,
+    stiff_kp: float = 2000.0,
+    stiff_kv: float = 100.0,
+    timestep: float = 0.002,
 ) -> np.ndarray:
     """(n_refs, nu) the median |actuator torque| over the last half of `hold_s` seconds of holding each pose.
 
     Each reference (a full qpos, free base included) is held by stiff position servos aimed at it, in MuJoCo's
     C simulator with the floor and the robot's contacts, so the torques are what standing there needs (gravity,
     contact forces), not what any particular gain would deliver. The caller's model is not changed.
+
+    The hold runs at its own `timestep` (the paper's 2 ms), not the task's: servos this stiff ring at a coarser
+    step, and a static load does not depend on the step that trains the policy.
     """
     m = _copy_with_stiff_servos(mjm, stiff_kp, stiff_kv)
+    m.opt.timestep = timestep
     d = mujoco.MjData(m)
     joints = m.actuator_trnid[:, 0]
     qadr = m.jnt_qposadr[joints]
