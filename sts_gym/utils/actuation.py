@@ -53,8 +53,8 @@ def holding_torques(
     C simulator with the floor and the robot's contacts, so the torques are what standing there needs (gravity,
     contact forces), not what any particular gain would deliver. The caller's model is not changed.
 
-    The hold runs at its own `timestep` (the paper's 2 ms), not the task's: servos this stiff ring at a coarser
-    step, and a static load does not depend on the step that trains the policy.
+    The hold runs at its own `timestep` (the paper's 2 ms), not the task's: a static load does not depend on the
+    step that trains the policy, and at 4 ms these servos gave an ankle 2.34x its load under doubled gravity.
     """
     m = _copy_with_stiff_servos(mjm, stiff_kp, stiff_kv)
     m.opt.timestep = timestep
