@@ -39,10 +39,21 @@ class G1StsCfg(HumanoidCfg):
         # PD targets stop this far (rad) inside each joint's range: a target on the limit rests the joint on
         # MuJoCo's soft limit, past the range, and S_q counts every such step (docs/method.md).
         target_limit_margin = 0.02
-        # Not the paper's 0.03: at beta 0.6 that holds 200 x 0.03 x 0.6 = 3.6 N m at the waist pitch, less than an
-        # upright torso over an upright pelvis needs (sts_gym.utils.actuation.holding_torques), so a policy rests the
-        # waist on its forward stop and tilts the pelvis back. 0.06 holds 7.2 N m at beta 0.6.
-        action_scale_by_joint = {"waist_pitch_joint": 0.06}
+        # Not the paper's scales (docs/method.md, departures). The delta law holds at most kp x scale x beta:
+        # - waist pitch 0.03 -> 0.08: 3.6 -> 9.6 N m at beta 0.6, above what holding an upright torso over an upright
+        #   pelvis needs (sts_gym.utils.actuation.holding_torques); with less a policy rests the waist on its forward
+        #   stop and tilts the pelvis back;
+        # - knees 0.25 -> 0.2917 and hip pitches 0.20 -> 0.2333 (35 and 28 N m at beta 0.6): the paper's 30 N m at the
+        #   knees is at or below what the squat off the seat needs, and the hip pitch's top speed, kp x scale x beta
+        #   / kd, bounds the rise.
+        # All stay far under the G1's torque limits (139 / 88 / 50 N m).
+        action_scale_by_joint = {
+            "waist_pitch_joint": 0.08,
+            "left_knee_joint": 0.2917,
+            "right_knee_joint": 0.2917,
+            "left_hip_pitch_joint": 0.2333,
+            "right_hip_pitch_joint": 0.2333,
+        }
 
     class termination(HumanoidCfg.termination):
         class terms:
