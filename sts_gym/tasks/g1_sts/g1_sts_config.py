@@ -198,6 +198,11 @@ class G1StsCfg(HumanoidCfg):
             com_velocity = RewardTerm(1.0, stage="standing", params={"k": 5.0})
 
     class sim(HumanoidCfg.sim):
+        # Not the paper's 2 ms x 10: the same 50 Hz control in 5 physics steps of 4 ms, for about 1.7x the env-steps/s
+        # on a GPU. The release, trained at 2 ms, keeps 98.5% in MuJoCo C at 4 ms (docs/experiment_log.md); a policy
+        # trained here is evaluated in MuJoCo C at 2 ms (`--set sim.dt=0.002 --set sim.substeps=10`).
+        dt = 0.004
+        substeps = 5
         # Contact buffers, the robot's contacts with itself included. nconmax: contacts per world in the pool that
         # MuJoCo Warp shares out over all worlds. njmax: constraint rows per world, enough for a world holding
         # nconmax contacts (4 rows each, pyramidal cones) beside a friction-loss row and a limit row for each of
