@@ -95,7 +95,7 @@ def test_a_bad_override_says_what_is_wrong(text, message):
         ),
         ("sim.backend='foo'", r"sim\.backend must be one of the simulator backends \(warp, mujoco\), got 'foo'$"),
         ("sim.substeps=0", r"sim\.substeps must be an integer >= 1, got 0$"),
-        ("sim.substeps=2.5", r"sim\.substeps takes an integer \(now 10\), got 2\.5$"),
+        ("sim.substeps=2.5", r"sim\.substeps takes an integer \(now 5\), got 2\.5$"),
         ("train.runner.save_interval=0", r"train\.runner\.save_interval must be an integer >= 1 .*, got 0$"),
         (
             "termination.seated_timeout_s='long'",

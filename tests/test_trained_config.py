@@ -75,7 +75,7 @@ def test_the_same_scene_without_the_seat_switched_off_is_another_robot(tmp_path,
 
 def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):
     ckpt = _run_folder(
-        tmp_path, asset__foot_contacts="released_spheres", control__joint_frictionloss=None, sim__substeps=5
+        tmp_path, asset__foot_contacts="released_spheres", control__joint_frictionloss=None, sim__substeps=3
     )
     cfg, _ = task_registry.get_cfgs("g1_sts")
     cfg.env.episode_length_s = 5.0  # the protocol's to set: not compared
@@ -83,7 +83,7 @@ def test_other_feet_friction_and_time_step_are_each_reported(tmp_path):
     assert found == {
         "asset.foot_contacts": ("released_spheres", "model"),
         "control.joint_frictionloss": (None, 0.3),
-        "sim.substeps": (5, 10),
+        "sim.substeps": (3, 5),
     }
 
 
