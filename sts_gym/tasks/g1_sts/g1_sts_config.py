@@ -36,9 +36,10 @@ class G1StsCfg(HumanoidCfg):
     class control(G1.control_cfg(), HumanoidCfg.control):
         # The paper's actuation (sts_gym/robots/g1.py): its action scales, kp, kv, and the released model's
         # armature and joint friction on every actuated joint.
-        # PD targets stop this far (rad) inside each joint's range: a target on the limit rests the joint on
-        # MuJoCo's soft limit, past the range, and S_q counts every such step (docs/method.md).
-        target_limit_margin = 0.02
+        # PD targets stop this far (rad) inside each joint's range: a target near the limit lets the load rest the
+        # joint on MuJoCo's soft limit, past the range, which S_q counts. 0.08, not 0.02, keeps a standing policy's
+        # waist pitch and straightened knees off their stops (docs/method.md, departures).
+        target_limit_margin = 0.08
         # Not the paper's scales (docs/method.md, departures). The delta law holds at most kp x scale x beta:
         # - waist pitch 0.03 -> 0.08: 3.6 -> 9.6 N m at beta 0.6, above what holding an upright torso over an upright
         #   pelvis needs (sts_gym.utils.actuation.holding_torques); with less a policy rests the waist on its forward
