@@ -78,6 +78,7 @@ def test_cli_writes_table3_json(cli_runs):
     assert proto["steps"] == STEPS and proto["assist_force_N"] == 0.0 and proto["observation_noise"] is False
     assert proto["head_gate"] == pytest.approx(1.2706) and proto["final_window_steps"] == STEPS
     assert proto["energy_window_steps"] == 200 and proto["deterministic_policy"] is True
+    assert proto["deterministic_action"] == "expected clipped action E[clip(a)]"  # g1_sts's distribution
     assert proto["curriculum_state_in_checkpoint"] is True and 0.0 < proto["beta_max"] <= 1.0
     assert data["backend"] == "warp" and data["env_step"] == "eager" and data["device"] == "cpu"
     assert data["steps_run"] <= STEPS

@@ -90,7 +90,8 @@ def build_rollout_env(request: RolloutRequest, env_cfg: Any, num_envs: int) -> A
 
 def load_checkpoint(env: Any, train_cfg: Any, checkpoint: Path) -> tuple[Callable[[Any], Tensor], int, dict]:
     """Load `checkpoint` into a runner over `env` (the env's saved state too, when the checkpoint holds it):
-    the policy's mean action (observations -> actions), the checkpoint's iteration and the saved infos."""
+    the policy's deterministic action (observations -> actions; its mean, or E[clip(a)] for a
+    `ClippedGaussianDistribution`), the checkpoint's iteration and the saved infos."""
     runner = task_registry.build_runner(env, train_cfg)
     infos = runner.load(str(checkpoint), map_location=env.device) or {}
     iteration = int(getattr(runner, "current_learning_iteration", -1))

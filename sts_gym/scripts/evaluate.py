@@ -9,9 +9,10 @@ chair lanes (g1_sts and its variants), the push sweep for a task with fixed-forc
     python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1               # the push sweep
     python sts_gym/scripts/evaluate.py --task=g1_stand --load_run -1 --forces 0 50 100 150 --resets 20
 
-Sit-to-stand: 8 lanes x 50 resets (2 per lane on CPU) as one batch, 2000 steps, the policy's mean action, no
-assist force, no observation noise, beta_max from the checkpoint. Writes <out>/evaluation.json (per-lane and
-overall figures, every trial, timings) and <out>/evaluation.md; --figures adds pitch_joints.png, cop_locus.png,
+Sit-to-stand: 8 lanes x 50 resets (2 per lane on CPU) as one batch, 2000 steps, the policy's deterministic
+action (g1_sts: E[clip(a)], the mean of the clipped action it trained with; docs/method.md), no assist force, no
+observation noise, beta_max from the checkpoint. Writes <out>/evaluation.json (per-lane and overall figures, every
+trial, timings) and <out>/evaluation.md; --figures adds pitch_joints.png, cop_locus.png,
 stop_motion.png and rollout.mp4 of a representative trial. --beta-max runs the same trials at another action bound
 (off the protocol: the files say so and get a _beta_<value> suffix, so the protocol's are never overwritten).
 

@@ -7,9 +7,10 @@ writes an MP4 of it with --headless or without a display.
     python sts_gym/scripts/play.py --task=g1_sts --load_run <run> --checkpoint 500 --lane 7 --seconds 8
     python sts_gym/scripts/play.py --task=g1_stand --load_run -1 --push_force 100
 
-Deterministic (the policy's mean action) in the task's evaluation mode (`Humanoid.set_evaluation_mode`: no
-observation noise; g1_sts: no assist force, beta_max from the checkpoint's curriculum state; g1_stand: no pushes
-unless --push_force). A task flag of another task (--lane for g1_stand) is an error.
+Deterministic (g1_sts plays E[clip(a)], the mean of its clipped action; docs/method.md) in the task's evaluation
+mode (`Humanoid.set_evaluation_mode`: no observation noise; g1_sts: no assist force, beta_max from the checkpoint's
+curriculum state; g1_stand: no pushes unless --push_force). A task flag of another task (--lane for g1_stand) is an
+error.
 """
 
 from __future__ import annotations

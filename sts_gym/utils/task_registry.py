@@ -334,8 +334,14 @@ def _take_env_seed(env: Any, train_cfg: Any) -> bool:
 
 def _new_runner(env: Any, train_cfg: Any, log_dir: str | None, device: str) -> Any:
     """An instance of ``train_cfg.runner_class_name`` over ``env`` with the rsl-rl form of ``train_cfg``."""
+    from sts_gym.utils.distributions import bind_action_clip  # imports rsl-rl
+
     runner_class = resolve_runner_class(getattr(train_cfg, "runner_class_name", None))
-    return runner_class(env, train_cfg_to_rsl_rl(train_cfg), log_dir=log_dir, device=device)
+    rsl_rl_cfg = train_cfg_to_rsl_rl(train_cfg)
+    clip = getattr(getattr(getattr(env, "cfg", None), "control", None), "clip_actions", None)
+    if clip is not None:
+        bind_action_clip(rsl_rl_cfg, clip)
+    return runner_class(env, rsl_rl_cfg, log_dir=log_dir, device=device)
 
 
 task_registry = TaskRegistry()

@@ -247,6 +247,13 @@ class G1StsCfgPPO(HumanoidCfgPPO):
         # +-1 are mostly noise, and the mean action the evaluator plays drifts from what training scored.
         entropy_coef = 0.0
 
+    class actor(HumanoidCfgPPO.actor):
+        class distribution_cfg(HumanoidCfgPPO.actor.distribution_cfg):
+            # Not the paper's (docs/method.md, departures): the deterministic action the evaluator, play.py and the
+            # exported policy play is E[clip(a)], the mean of what the env applied in training, not clip(mean); its
+            # clip is the env's control.clip_actions (sts_gym.utils.distributions).
+            class_name = "sts_gym.utils.distributions:ClippedGaussianDistribution"
+
     class runner(HumanoidCfgPPO.runner):
         experiment_name = "g1_sts"
         # 500 x 24 steps x 4096 envs = 49.2M env steps: the from-scratch budget (at most 50M) the recipe is held to.

@@ -237,7 +237,7 @@ def build_eval_env(request: EvalRequest, env_cfg: Any, num_lanes: int) -> Any:
 class LoadedPolicy:
     """A checkpoint's deterministic policy, and what loading it restored."""
 
-    act: Callable[[Any], Tensor]  # observations -> the policy's mean action
+    act: Callable[[Any], Tensor]  # observations -> the policy's deterministic action (sts_gym.utils.distributions)
     iteration: int
     beta_max: float  # the action bound the evaluation runs at
     f_max_in_checkpoint: float
@@ -380,6 +380,8 @@ def _meta(
     request: EvalRequest, env: Any, policy: LoadedPolicy, num_lanes: int, acc: TrialAccumulator, times: WallTimes
 ) -> dict:
     """evaluation.json's fields other than the figures: what was run, on what, with which protocol, how long."""
+    from sts_gym.utils.distributions import deterministic_action_name  # imports rsl-rl
+
     env_state = policy.curriculum_state_in_checkpoint
     return {
         **run_meta(request, env, policy.iteration),
@@ -392,6 +394,7 @@ def _meta(
             "final_window_steps": acc.final_steps,
             "energy_window_steps": acc.energy_steps,
             "deterministic_policy": True,
+            "deterministic_action": deterministic_action_name(policy.act),
             "assist_force_N": float(env.assist_force.abs().max()),
             "observation_noise": bool(env.cfg.noise.add_noise),
             "beta_max": policy.beta_max,
