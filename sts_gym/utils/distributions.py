@@ -1,6 +1,6 @@
 """The policy's action distribution: a Gaussian whose deterministic action is the mean of the action the env applies.
 
-The env clips every action to +-`control.clip_actions` (`HumanoidEnv.pre_physics_step`). Training samples
+The env clips every action to +-`control.clip_actions` (`Humanoid.pre_physics_step`). Training samples
 a ~ N(mu, sigma^2) and the env applies clip(a), so what PPO scores is the clipped sample, whose mean is
 E[clip(a)], not clip(mu). The two part wherever mu comes within a couple of sigma of the clip: with sigma 0.5 a mean
 at the clip applies 1.0 deterministically where the average trained action was 0.80. A policy that holds its
