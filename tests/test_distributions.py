@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 import torch
 from rsl_rl.modules.distribution import GaussianDistribution
+from test_utils import DummyEnv, EnvCfg, TrainCfg
 
 from sts_gym.utils.distributions import ClippedGaussianDistribution, bind_action_clip, expected_clipped_gaussian
 from sts_gym.utils.task_registry import TaskRegistry
-from tests.test_utils import DummyEnv, EnvCfg, TrainCfg
 
 
 def _monte_carlo(mean: torch.Tensor, std: torch.Tensor, clip: float, n: int = 400_000) -> torch.Tensor:
