@@ -89,7 +89,11 @@ def test_the_script_adds_the_entry_and_rejects_bad_input_with_exit_2(tmp_path, c
     base = [str(run), "--evaluations", str(ev), "--card", "H200", "--commit", "abc", "--record", str(record)]
     record_run.main([*base, "--wall-minutes", "8.5"])
     assert json.loads(record.read_text())["runs"][0]["wall_minutes"] == 8.5
-    for bad in (["--wall-minutes", "0"], ["--wall-minutes", "5", "--c-evaluation", str(tmp_path / "none.json")]):
+    for bad in (
+        ["--wall-minutes", "0"],
+        ["--wall-minutes", "5", "--runs-on-card", "0"],
+        ["--wall-minutes", "5", "--c-evaluation", str(tmp_path / "none.json")],
+    ):
         with pytest.raises(SystemExit) as e:
             record_run.main([*base, *bad])
         assert e.value.code == 2
@@ -104,3 +108,17 @@ def test_a_run_where_no_trial_stands_is_recorded_too(tmp_path):
     assert entry["c_success_pct"] is None
     add_entry(tmp_path / "r.json", entry)  # strict JSON: no NaN
     assert json.loads((tmp_path / "r.json").read_text())["runs"][0]["t_stand_s"] is None
+
+
+def test_an_entry_says_how_the_run_was_launched_and_whether_it_had_the_card_alone(tmp_path):
+    run = _run(tmp_path)
+    ev = _write(tmp_path, "e.json", _evaluation(2, [True] * 4, [False] * 4, [3.0] * 4))
+    entry = run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0)
+    assert entry["overrides"] is None and entry["runs_on_card"] == 1  # no args.json: the launch is unknown
+    (run / "args.json").write_text(json.dumps({"seed": 7, "overrides": ["rewards.terms.action_excess.weight=-0.3"]}))
+    entry = run_entry(run, [ev], card="H200", commit="abc", wall_minutes=17.8, runs_on_card=3)
+    assert entry["overrides"] == ["rewards.terms.action_excess.weight=-0.3"] and entry["runs_on_card"] == 3
+    (run / "args.json").write_text(json.dumps({"seed": 7, "overrides": []}))
+    assert run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0)["overrides"] == []
+    with pytest.raises(RecordError, match="runs_on_card"):
+        run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0, runs_on_card=0)

@@ -1,8 +1,8 @@
 """The record of from-scratch runs (`resources/policies/<task>/reproducibility.json`): one entry per run.
 
-An entry says what was run (seed, commit, card, envs, env steps, wall time from launch to the final checkpoint) and
-how its final checkpoint did: the pooled figures of its fresh-draw evaluations (the paper's protocol) and the
-success of its MuJoCo C evaluation.
+An entry says what was run (seed, commit, the `--set` overrides it was launched with, card, how many runs shared the
+card, envs, env steps, wall time from launch to the final checkpoint) and how its final checkpoint did: the pooled
+figures of its fresh-draw evaluations (the paper's protocol) and the success of its MuJoCo C evaluation.
 """
 
 from __future__ import annotations
@@ -82,10 +82,16 @@ def run_entry(
     commit: str,
     wall_minutes: float,
     c_evaluation: str | Path | None = None,
+    runs_on_card: int = 1,
 ) -> dict[str, Any]:
-    """One record entry for the run in `run_dir`, judged on its final checkpoint's `evaluations`."""
+    """One record entry for the run in `run_dir`, judged on its final checkpoint's `evaluations`. `runs_on_card`:
+    how many trainings shared its GPU (the wall time is the run's own only when 1). The `--set` overrides come from
+    the run's args.json (train.py writes it); a run folder without one records them as unknown (None)."""
     run_dir = Path(run_dir)
     env_cfg, train_cfg = (_read_json(run_dir / name) for name in ("env_cfg.json", "train_cfg.json"))
+    if not (isinstance(runs_on_card, int) and runs_on_card >= 1):
+        raise RecordError(f"runs_on_card must be a whole number >= 1, got {runs_on_card!r}")
+    overrides = _read_json(run_dir / "args.json").get("overrides", []) if (run_dir / "args.json").exists() else None
     evals = [_read_json(p) for p in evaluations]
     iterations = {int(e["checkpoint_iteration"]) for e in evals}
     if len(iterations) != 1:
@@ -100,7 +106,9 @@ def run_entry(
         "run": run_dir.name,
         "seed": int(train_cfg.get("seed", env_cfg.get("seed"))),
         "commit": commit,
+        "overrides": overrides,
         "card": card,
+        "runs_on_card": runs_on_card,
         "num_envs": num_envs,
         "iterations": iteration + 1,
         "env_steps": (iteration + 1) * steps_per_env * num_envs,

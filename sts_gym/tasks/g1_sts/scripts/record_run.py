@@ -3,7 +3,7 @@ final checkpoint.
 
     python sts_gym/tasks/g1_sts/scripts/record_run.py logs/g1_sts/<run> --evaluations <fresh draws>/evaluation*.json \\
         --c-evaluation <one draw>/evaluation_mujoco.json --card "NVIDIA H100 80GB HBM3" --commit <sha> \\
-        --wall-minutes 9.4
+        --wall-minutes 9.4 [--runs-on-card 2]
 
 Pools the evaluations' trials per lane (as one evaluation of all of them would), takes the C evaluation's success,
 reads seed, envs and env steps from the run folder, and adds one entry to --record (default
@@ -37,10 +37,15 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--card", required=True, help="the GPU it trained on, as nvidia-smi names it")
     p.add_argument("--commit", required=True, help="the git commit it trained at")
     p.add_argument("--wall-minutes", type=float, required=True, help="launch to final checkpoint, minutes")
+    p.add_argument(
+        "--runs-on-card", type=int, default=1, help="how many trainings shared the GPU (1: it ran alone; default)"
+    )
     p.add_argument("--record", type=Path, default=Path(STS_GYM_ROOT) / "resources/policies/g1_sts/reproducibility.json")
     args = p.parse_args(argv)
     if not args.wall_minutes > 0:
         p.error(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
+    if args.runs_on_card < 1:
+        p.error(f"--runs-on-card must be at least 1 (the run itself), got {args.runs_on_card}")
     try:
         entry = run_entry(
             args.run,
@@ -49,6 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
             commit=args.commit,
             wall_minutes=args.wall_minutes,
             c_evaluation=args.c_evaluation,
+            runs_on_card=args.runs_on_card,
         )
     except RecordError as e:
         p.error(str(e))
