@@ -169,8 +169,10 @@ class G1StsCfg(HumanoidCfg):
             # a regular expression (or a list of them) over joint names, e.g. ".*_(shoulder|elbow|wrist)_.*".
             joint_limits = RewardTerm(0.0, params={"margin": 0.02, "joints": ".*"})
             # Not the paper's. Prices the raw action past the clip: there the clip removes the exploration noise and
-            # `smoothness` sees no action rate, so holding a target at the edge of the reach is otherwise free.
-            action_excess = RewardTerm(-0.1, params={"joints": ".*"})
+            # `smoothness` sees no action rate, so holding a target at the edge of the reach is otherwise free. -0.3,
+            # not -0.1: at -0.1 the means drifted past the clip late in training and one seed of two collapsed
+            # (docs/method.md, departures).
+            action_excess = RewardTerm(-0.3, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
             progress = RewardTerm(2.0, stage="rising", params={"gain": 300.0, "clip": (-1.0, 5.0)})
             # Not the paper's; off. A price on each step before standing (weight < 0), since the progress term's
