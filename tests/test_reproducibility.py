@@ -11,9 +11,11 @@ from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError, add_entry, po
 from sts_gym.tasks.g1_sts.scripts import record_run
 
 
-def _evaluation(seed, success, terminated, t_stand, sha="abc", iteration=499, lanes=(0, 0, 1, 1)):
+def _evaluation(seed, success, terminated, t_stand, sha="abc", iteration=499, lanes=(0, 0, 1, 1), backend="warp"):
     n = len(lanes)
     return {
+        "backend": backend,
+        "device_name": "NVIDIA H200" if backend == "warp" else "cpu",
         "checkpoint_sha256": sha,
         "checkpoint_iteration": iteration,
         "seed": seed,
@@ -122,3 +124,14 @@ def test_an_entry_says_how_the_run_was_launched_and_whether_it_had_the_card_alon
     assert run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0)["overrides"] == []
     with pytest.raises(RecordError, match="runs_on_card"):
         run_entry(run, [ev], card="H200", commit="abc", wall_minutes=9.0, runs_on_card=0)
+
+
+def test_an_entry_names_the_simulator_of_its_evaluations_and_never_pools_two(tmp_path):
+    run = _run(tmp_path)
+    warp = _write(tmp_path, "w.json", _evaluation(2, [True] * 4, [False] * 4, [3.0] * 4))
+    c = _write(tmp_path, "c.json", _evaluation(3, [True] * 4, [False] * 4, [3.0] * 4, backend="mujoco"))
+    entry = run_entry(run, [warp], card="H200", commit="abc", wall_minutes=9.0)
+    assert (entry["evaluation_backend"], entry["evaluation_device"]) == ("warp", "NVIDIA H200")
+    assert run_entry(run, [c], card="H200", commit="abc", wall_minutes=9.0)["evaluation_backend"] == "mujoco"
+    with pytest.raises(RecordError, match="different simulators"):
+        run_entry(run, [warp, c], card="H200", commit="abc", wall_minutes=9.0)

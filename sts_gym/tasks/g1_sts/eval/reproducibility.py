@@ -2,7 +2,8 @@
 
 An entry says what was run (seed, commit, the `--set` overrides it was launched with, card, how many runs shared the
 card, envs, env steps, wall time from launch to the final checkpoint) and how its final checkpoint did: the pooled
-figures of its fresh-draw evaluations (the paper's protocol) and the success of its MuJoCo C evaluation.
+figures of its fresh-draw evaluations (the paper's protocol; all on one simulator and device, which the entry names)
+and the success of its MuJoCo C evaluation.
 """
 
 from __future__ import annotations
@@ -93,6 +94,10 @@ def run_entry(
         raise RecordError(f"runs_on_card must be a whole number >= 1, got {runs_on_card!r}")
     overrides = _read_json(run_dir / "args.json").get("overrides", []) if (run_dir / "args.json").exists() else None
     evals = [_read_json(p) for p in evaluations]
+    sims = {(e.get("backend"), e.get("device_name")) for e in evals}
+    if len(sims) != 1:
+        raise RecordError(f"the evaluations ran on different simulators or devices {sorted(map(str, sims))}")
+    ((backend, device_name),) = sims
     iterations = {int(e["checkpoint_iteration"]) for e in evals}
     if len(iterations) != 1:
         raise RecordError(f"the evaluations are of different iterations {sorted(iterations)}")
@@ -113,6 +118,8 @@ def run_entry(
         "iterations": iteration + 1,
         "env_steps": (iteration + 1) * steps_per_env * num_envs,
         "wall_minutes": round(float(wall_minutes), 2),
+        "evaluation_backend": backend,  # "warp" (MuJoCo Warp) or "mujoco" (MuJoCo C)
+        "evaluation_device": device_name,
         "evaluation_seeds": [int(e["seed"]) for e in evals],
         **pooled_figures(evals),
         "c_success_pct": None,  # no MuJoCo C evaluation given
