@@ -108,6 +108,7 @@ def test_cli_writes_table3_json(cli_runs):
     assert ("Steps past the joint's range" in md) == bool(data["joints_past_range"])
     assert data["summary"]["overall"]["success_released_test_pct"] == 0.0
     assert data["joints_at_clip_rising"] == {}  # no trial reached the gate: no rise to describe
+    assert data["joints_at_edge_standing"] == {} and data["edge_rad"] > 0  # nor standing steps to describe
     assert "Success by the paper's released evaluator's test" in md
     assert (
         sum(
@@ -506,6 +507,64 @@ def test_t_stand_splits_into_the_wait_and_the_rise_with_the_joints_at_the_clip_w
     torch.testing.assert_close(share, expected)
     torch.testing.assert_close(acc.joints_at_clip_rising(), expected)  # trial 1 has no rising step to add
     assert acc.joints_at_clip_rising(torch.tensor([False, True])).isnan().all()
+
+
+def test_joints_at_the_edge_of_their_reach_are_counted_over_the_standing_steps_only():
+    """A scripted head height and joint position per step on a real env: from the step the head first reaches the
+    gate, a joint counts when it is within the PD-target margin plus EDGE_TOLERANCE of either stop."""
+    from sts_gym.tasks.g1_sts.eval.trials import EDGE_TOLERANCE, TrialAccumulator
+
+    env = _make_env("mujoco")
+    p = Protocol(steps=10)
+    env.reset_buf[:] = False
+    acc = TrialAccumulator(env, p)
+    assert acc.edge == pytest.approx(env.cfg.control.target_limit_margin + EDGE_TOLERANCE)
+    mid = 0.5 * (env.q_low + env.q_high)
+    for t, h in enumerate([(1.0, 1.0), (1.3, 1.0), (1.3, 1.0), (1.2, 1.0)]):
+        env.head_height = torch.tensor(h)
+        q = mid.expand(2, -1).clone()
+        q[:, 0] = env.q_low[0] + 0.5 * acc.edge  # joint 0 at its lower edge throughout
+        if t in (1, 3):
+            q[:, 1] = env.q_high[1] - 0.5 * acc.edge  # joint 1 at its upper edge in two standing steps
+        q[:, 2] = env.q_high[2] - 2.0 * acc.edge  # joint 2 near, but not at, its edge
+        env.sim.qpos[:, env.qpos_idx] = q
+        assert torch.equal(env.dof_pos, q)
+        acc.record(env)
+    # trial 0 stands from step 1 (three standing steps, below the gate again at step 3 included); trial 1 never
+    share = acc.joints_at_edge_standing()
+    expected = torch.zeros(env.num_actions)
+    expected[0], expected[1] = 1.0, 2.0 / 3.0
+    torch.testing.assert_close(share, expected)
+    acc_none = TrialAccumulator(env, p)
+    acc_none.record(env)  # the heads are below the gate: no standing step
+    assert acc_none.joints_at_edge_standing().isnan().all()
+
+
+def test_the_markdown_names_the_joints_mostly_at_the_edge_of_their_reach_while_standing():
+    from sts_gym.tasks.g1_sts.eval.result import EvalResult
+
+    empty = torch.zeros(2)
+    row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
+    result = EvalResult(
+        summary={"lanes": {"0": row}, "overall": row},
+        per_trial={},
+        lane=empty,
+        pose_index=empty,
+        seat_height=empty,
+        terminated=empty,
+        success=empty,
+        steps=empty,
+        lane_heights=[0.3],
+        joints_at_edge_standing={"right_elbow_joint": 1.0, "left_wrist_pitch_joint": 0.91, "waist": 0.04},
+        edge_rad=0.1,
+    )
+    note = result.markdown().split("\n\n")[-1]
+    assert note.startswith("Standing (from the head's first pass of the gate), joints at the edge of their reach")
+    assert "within 0.10 rad of a stop" in note
+    assert note.endswith("right_elbow_joint 100%, left_wrist_pitch_joint 91%")  # waist, below 5%, left out
+    assert result.to_json()["joints_at_edge_standing"]["waist"] == 0.04
+    result.joints_at_edge_standing = {}
+    assert "edge of their reach" not in result.markdown()
 
 
 def test_the_markdown_names_the_two_parts_of_t_stand_and_the_joints_mostly_at_the_clip():

@@ -338,6 +338,8 @@ def make_report(
         trace_envs=[] if layout.trace_envs is None else layout.trace_envs.cpu().tolist(),
         joints_past_range=_joints_past_range(acc, env.joint_names),
         joints_at_clip_rising=_joints_at_clip_rising(acc, env.joint_names),
+        joints_at_edge_standing=_joints_at_edge_standing(acc, env.joint_names),
+        edge_rad=acc.edge,
         released_test=released_test_failures(
             success,
             released,
@@ -374,6 +376,12 @@ def _joints_at_clip_rising(acc: TrialAccumulator, joint_names: list[str]) -> dic
     if all(math.isnan(v) for v in shares):
         return {}
     return dict(sorted(zip(joint_names, shares), key=lambda js: -js[1]))
+
+
+def _joints_at_edge_standing(acc: TrialAccumulator, joint_names: list[str]) -> dict[str, float]:
+    shares = acc.joints_at_edge_standing().cpu().tolist()
+    ranked = sorted(zip(joint_names, shares), key=lambda js: -js[1])
+    return {j: v for j, v in ranked if v > 0.0}  # NaN (no trial stood) and 0 left out
 
 
 def _meta(

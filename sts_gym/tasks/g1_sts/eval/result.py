@@ -44,6 +44,10 @@ class EvalResult:
     # {joint: share of the rising steps of the trials that reached the gate with its action at the clip}, largest
     # first (`TrialAccumulator.joints_at_clip_rising`); empty if none rose to the gate
     joints_at_clip_rising: dict[str, float] = field(default_factory=dict)
+    # {joint: share of the standing steps at the edge of its reach, within `edge_rad` of a stop}, largest first,
+    # joints never there left out (`TrialAccumulator.joints_at_edge_standing`); empty if none stood
+    joints_at_edge_standing: dict[str, float] = field(default_factory=dict)
+    edge_rad: float = math.nan
     # why our successes fail the released evaluator's test (`trials.released_test_failures`); empty if not computed
     released_test: dict = field(default_factory=dict)
     # why the trials that are not successes fail (`trials.failure_causes`): per trial a cause (None for a success)
@@ -84,10 +88,18 @@ class EvalResult:
         rise = self._rise_note()
         if rise:
             notes.append(rise)
+        named = {j: v for j, v in self.joints_at_edge_standing.items() if v >= self.EDGE_NOTE_MIN}
+        if named:
+            notes.append(
+                f"Standing (from the head's first pass of the gate), joints at the edge of their reach (within "
+                f"{self.edge_rad:.2f} rad of a stop, where the PD targets end) in this share of the steps: "
+                + ", ".join(f"{j} {100 * v:.0f}%" for j, v in named.items())
+            )
         table = metrics.markdown_table(self.table_rows(name))
         return "\n\n".join([table.rstrip(), *notes])
 
     CLIP_NOTE_MIN = 0.25  # joints at the clip in at least this share of the rising steps are named in the note
+    EDGE_NOTE_MIN = 0.05  # joints at the edge of their reach in at least this share of the standing steps: named
 
     def _rise_note(self) -> str:
         o = self.overall
@@ -168,6 +180,8 @@ class EvalResult:
             "table_markdown": self.markdown(name),
             "joints_past_range": self.joints_past_range,
             "joints_at_clip_rising": self.joints_at_clip_rising,
+            "joints_at_edge_standing": self.joints_at_edge_standing,
+            "edge_rad": self.edge_rad,
             "released_test": self.released_test,
             "failures": self.failures,
             "trials": trials,

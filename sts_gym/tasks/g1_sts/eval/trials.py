@@ -126,6 +126,10 @@ class Protocol:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
 
 
+# A joint this close (rad) to where its PD targets end counts as at the edge of its reach.
+EDGE_TOLERANCE = 0.02
+
+
 class TrialAccumulator:
     """Per-trial running sums on the device; optionally the full time series of a few envs (`trace_envs`)."""
 
@@ -154,6 +158,12 @@ class TrialAccumulator:
         # (N, J) rising steps with each joint's action at the clip
         self.clip_steps_rising = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.clip = float(env.cfg.control.clip_actions)
+        # (N, J) standing steps (from the step the head first reaches the gate) with each joint at the edge of its
+        # reach: within `edge` of a stop, i.e. where the PD targets end (`control.target_limit_margin` inside the
+        # range) or past it. A joint held there rests on the end of its travel, which S_q does not see.
+        self.edge = float(getattr(env.cfg.control, "target_limit_margin", 0.0)) + EDGE_TOLERANCE
+        self.standing_steps = zeros()
+        self.edge_steps_standing = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step
         self.balanced_run_released = zeros(torch.long)  # the same by the test of the paper's released evaluator
         # Why a trial fails the released test, over the protocol's final second (steps final_start..steps-1, where
@@ -199,6 +209,10 @@ class TrialAccumulator:
         self.rise_start.copy_(torch.where(started, self.step_index, self.rise_start))
         reached = act & (head >= p.head_gate) & (self.first_stand < 0)
         self.first_stand.copy_(torch.where(reached, self.step_index, self.first_stand))
+        standing = (act & (self.first_stand >= 0)).float()
+        self.standing_steps += standing
+        at_edge = (q <= env.q_low + self.edge) | (q >= env.q_high - self.edge)
+        self.edge_steps_standing += standing[:, None] * at_edge.float()
         rising = (act & (self.rise_start >= 0) & (self.first_stand < 0)).float()
         self.rising_steps += rising
         self.clip_steps_rising += rising[:, None] * (env.actions.abs() >= self.clip).float()
@@ -302,6 +316,13 @@ class TrialAccumulator:
         keep = torch.ones_like(self.terminated) if trials is None else trials.to(self.terminated.device).bool()
         steps = self.rising_steps[keep].sum()
         share = self.clip_steps_rising[keep].sum(dim=0) / steps.clamp(min=1.0)
+        return torch.where(steps > 0, share, torch.full_like(share, math.nan))
+
+    def joints_at_edge_standing(self) -> Tensor:
+        """(J,) each joint's share of the standing steps (pooled over the trials) at the edge of its reach (within
+        `edge` of a stop); NaN where no trial reached the gate."""
+        steps = self.standing_steps.sum()
+        share = self.edge_steps_standing.sum(dim=0) / steps.clamp(min=1.0)
         return torch.where(steps > 0, share, torch.full_like(share, math.nan))
 
     def stacked_trace(self) -> dict[str, Tensor]:
