@@ -382,11 +382,17 @@ def test_the_accumulator_counts_the_final_second_steps_that_break_the_balanced_t
     assert counts["unbalanced_parts"] == {"head_low": 0, "com_fast": 1, "tilted": 0}
 
 
-def test_the_markdown_says_why_the_failed_trials_fail():
+def _result_without_trials(**fields):
+    """An EvalResult of two trials whose per-trial tensors are zeros: for what its markdown makes of `fields`."""
     from sts_gym.tasks.g1_sts.eval.result import EvalResult
 
-    row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
     empty = torch.zeros(2)
+    columns = dict(lane=empty, pose_index=empty, seat_height=empty, terminated=empty, success=empty, steps=empty)
+    return EvalResult(per_trial={}, **columns, **fields)
+
+
+def test_the_markdown_says_why_the_failed_trials_fail():
+    row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
     failures = {
         "fell_before_gate": 3,
         "fell_after_gate": 2,
@@ -394,15 +400,8 @@ def test_the_markdown_says_why_the_failed_trials_fail():
         "unbalanced_final_second": 4,
         "unbalanced_parts": {"head_low": 1, "com_fast": 3, "tilted": 2},
     }
-    result = EvalResult(
+    result = _result_without_trials(
         summary={"lanes": {"0": row}, "overall": row},
-        per_trial={},
-        lane=empty,
-        pose_index=empty,
-        seat_height=empty,
-        terminated=empty,
-        success=empty,
-        steps=empty,
         lane_heights=[0.3],
         failure=[None, "fell_before_gate"],
         unbalanced_parts=[None, None],
@@ -541,19 +540,9 @@ def test_joints_at_the_edge_of_their_reach_are_counted_over_the_standing_steps_o
 
 
 def test_the_markdown_names_the_joints_mostly_at_the_edge_of_their_reach_while_standing():
-    from sts_gym.tasks.g1_sts.eval.result import EvalResult
-
-    empty = torch.zeros(2)
     row = {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0}
-    result = EvalResult(
+    result = _result_without_trials(
         summary={"lanes": {"0": row}, "overall": row},
-        per_trial={},
-        lane=empty,
-        pose_index=empty,
-        seat_height=empty,
-        terminated=empty,
-        success=empty,
-        steps=empty,
         lane_heights=[0.3],
         joints_at_edge_standing={"right_elbow_joint": 1.0, "left_wrist_pitch_joint": 0.91, "waist": 0.04},
         edge_rad=0.1,
@@ -568,21 +557,11 @@ def test_the_markdown_names_the_joints_mostly_at_the_edge_of_their_reach_while_s
 
 
 def test_the_markdown_names_the_two_parts_of_t_stand_and_the_joints_mostly_at_the_clip():
-    from sts_gym.tasks.g1_sts.eval.result import EvalResult
-
     def row(start, rise):
         return {**{k: 1.0 for k in metrics.METRIC_KEYS}, "n_trials": 1.0, "t_rise_start_s": start, "rise_s": rise}
 
-    empty = torch.zeros(2)
-    result = EvalResult(
+    result = _result_without_trials(
         summary={"lanes": {"0": row(1.2, 4.4), "1": row(0.8, 1.8)}, "overall": row(1.0, 3.1)},
-        per_trial={},
-        lane=empty,
-        pose_index=empty,
-        seat_height=empty,
-        terminated=empty,
-        success=empty,
-        steps=empty,
         lane_heights=[0.3, 0.4],
         joints_at_clip_rising={"knee": 0.93, "hip": 0.25, "ankle": 0.24},
         meta={"protocol": {"rise_start_m": 0.02}},
