@@ -1,7 +1,8 @@
 """Plot the curriculum (assist force, action bound, share of envs at the final level) against env steps, beside the
 paper's own training curves.
 
-    python sts_gym/scripts/plot_curriculum.py --curves per_env=resources/policies/g1_sts/training_curves.csv \\
+    python sts_gym/scripts/plot_curriculum.py \\
+        --curves release=resources/policies/g1_sts/from_scratch/2026-12-24_14-18-34_ax03_s3_curves.csv \\
         --curves global_gate=<side_by_side run>/global_gate_curves.csv --out curriculum.png
 
 Each CSV is a run's per-iteration curves (side_by_side.py writes them; sts_gym.utils.curves.write_curves_csv makes
