@@ -170,7 +170,7 @@ class G1StsCfg(HumanoidCfg):
             joint_limits = RewardTerm(0.0, params={"margin": 0.02, "joints": ".*"})
             # Not the paper's. Prices the raw action past the clip: there the clip removes the exploration noise and
             # `smoothness` sees no action rate, so holding a target at the edge of the reach is otherwise free. -0.3,
-            # not -0.1: at -0.1 the means drifted past the clip late in training and one seed of two collapsed
+            # not -0.1: at -0.1 the means drifted past the clip late in training and one seed of three collapsed
             # (docs/method.md, departures).
             action_excess = RewardTerm(-0.3, params={"joints": ".*"})
             # rising (rho < 0.8; pitch_rate: rho < 0.1)
@@ -202,8 +202,8 @@ class G1StsCfg(HumanoidCfg):
 
     class sim(HumanoidCfg.sim):
         # Not the paper's 2 ms x 10: the same 50 Hz control in 5 physics steps of 4 ms, for about 1.7x the env-steps/s
-        # on a GPU. The release, trained at 2 ms, keeps 98.5% in MuJoCo C at 4 ms (docs/experiment_log.md); a policy
-        # trained here is evaluated in MuJoCo C at 2 ms (`--set sim.dt=0.002 --set sim.substeps=10`).
+        # on a GPU. A policy trained here is evaluated in MuJoCo C at 2 ms (`--set sim.dt=0.002 --set
+        # sim.substeps=10`): the release's 400 protocol trials all end there as in Warp at 4 ms (docs/method.md).
         dt = 0.004
         substeps = 5
         # Contact buffers, the robot's contacts with itself included. nconmax: contacts per world in the pool that
