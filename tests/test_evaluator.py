@@ -7,6 +7,7 @@ import hashlib
 import json
 import math
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -738,11 +739,60 @@ def test_ablate_tables_given_runs(cli_runs, tmp_path):
         ]
     )
     assert list(data["variants"]) == ["full", "cop_off"]
-    assert data["variants"]["cop_off"]["checkpoint"] == ckpt and data["variants"]["full"]["checkpoint"] == ckpt
+    ((cop_off,), (full,)) = data["variants"]["cop_off"], data["variants"]["full"]
+    assert cop_off["checkpoint"] == ckpt and full["checkpoint"] == ckpt
+    assert (
+        cop_off["training_seed"]
+        == full["training_seed"]
+        == json.loads((Path(run) / "train_cfg.json").read_text())["seed"]
+    )
     lines = (tmp_path / "ablation.md").read_text().splitlines()
     assert lines[2].startswith("| Full |") and lines[3].startswith("| COP-off (no measured-COP shaping) |")
+    # the same checkpoint on the same trials: no trial stands with only one of them
+    (pair,) = data["paired"]
+    assert (pair["variant"], pair["only_full"], pair["only_variant"], pair["mcnemar_p"]) == ("cop_off", 0, 0, 1.0)
+    assert pair["full_run"] == run and pair["trials"] == 1
+    assert "| COP-off | " in lines[-1] and lines[-1].endswith("| 0 | 0 | 1 |")
     with pytest.raises(SystemExit):
         ablate_main(["--variants", "full", "omega_off", "--runs", f"full={run}"])  # omega_off: no run, no --train
+
+
+def test_ablate_tables_several_runs_a_variant_each_paired_with_the_full_run_of_its_seed(cli_runs, tmp_path):
+    from sts_gym.tasks.g1_sts.scripts.ablate import main as ablate_main
+
+    ckpt = Path(cli_runs[0]["checkpoint"])
+    seeds = {}
+    for name, seed in (("full_s1", 1), ("full_s2", 2), ("omega_s2", 2)):
+        run = tmp_path / name
+        run.mkdir()
+        shutil.copy(ckpt, run / ckpt.name)
+        (run / "train_cfg.json").write_text(json.dumps({"seed": seed}))
+        seeds[name] = str(run)
+    base = ["--device", "cpu", "--lanes", "1", "--resets", "1", "--steps", "10", "--no-progress"]
+    runs = ["--runs", f"full={seeds['full_s1']}", f"full={seeds['full_s2']}", f"omega_off={seeds['omega_s2']}"]
+    data = ablate_main([*base, "--variants", "full", "omega_off", *runs, "--out", str(tmp_path / "out")])
+    assert [e["training_seed"] for e in data["variants"]["full"]] == [1, 2]
+    (pair,) = data["paired"]
+    assert pair["training_seed"] == pair["full_training_seed"] == 2 and pair["full_run"] == seeds["full_s2"]
+    md = (tmp_path / "out" / "ablation.md").read_text()
+    assert "| Full, seed 1 |" in md and "| Full, seed 2 |" in md and "| Omega-off (no sagittal pitch-momentum) |" in md
+    twice = ["--runs", f"full={seeds['full_s2']}", f"full={seeds['full_s2']}"]
+    data = ablate_main([*base, "--variants", "full", *twice, "--out", str(tmp_path / "out2")])
+    assert data["paired"] == []  # nothing but the full method: nothing to pair
+    md = (tmp_path / "out2" / "ablation.md").read_text()
+    assert "| Full, run 1 |" in md and "| Full, run 2 |" in md  # one seed twice: told apart by their order
+
+
+def test_ablate_train_seeds_need_train_and_differ(capsys):
+    from sts_gym.tasks.g1_sts.scripts.ablate import main as ablate_main
+
+    for bad, said in (
+        (["--train-seeds", "1", "2", "--runs", "full=x", "--variants", "full"], "--train-seeds is for --train"),
+        (["--train", "--train-seeds", "1", "1"], "--train-seeds repeats a seed"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            ablate_main(bad)
+        assert e.value.code == 2 and said in capsys.readouterr().err
 
 
 def test_bad_backend_is_rejected(capsys):
@@ -772,3 +822,24 @@ def test_eval_request_checks_its_arguments(tmp_path):
     ]:
         with pytest.raises((ValueError, FileNotFoundError), match=message):
             EvalRequest(**{**ok, **bad})
+
+
+def test_ablate_trains_each_missing_variant_once_a_seed_with_its_ablation_flag(tmp_path, monkeypatch):
+    """train_variant's child command (train.py is not run: the folder it would write is made in its place)."""
+    from sts_gym.tasks.g1_sts.scripts import ablate
+
+    calls = []
+
+    def fake_run(cmd, check):
+        calls.append(cmd)
+        name = cmd[cmd.index("--run_name") + 1]
+        (tmp_path / "g1_sts" / f"2026-01-01_00-00-0{len(calls)}_{name}").mkdir(parents=True)
+
+    monkeypatch.setattr(ablate.subprocess, "run", fake_run)
+    args = ablate.parse_args(["--train", "--train-seeds", "3", "4", "--variants", "cop_off", "--logdir", str(tmp_path)])
+    runs = [ablate.train_variant("cop_off", args, s) for s in args.train_seeds]
+    assert [r.name for r in runs] == ["2026-01-01_00-00-01_cop_off_s3", "2026-01-01_00-00-02_cop_off_s4"]
+    for cmd, seed in zip(calls, (3, 4)):
+        assert cmd[cmd.index("--ablation") + 1] == "cop_off" and cmd[cmd.index("--seed") + 1] == str(seed)
+    assert ablate.train_variant("full", args, None).name == "2026-01-01_00-00-03_full"  # the task's own seed
+    assert "--ablation" not in calls[-1] and "--seed" not in calls[-1]

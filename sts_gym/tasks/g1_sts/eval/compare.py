@@ -63,6 +63,12 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise NotComparable(f"{path}: not a JSON file ({e})") from None
+    return paired_view(data, str(path))
+
+
+def paired_view(data: Any, path: str) -> dict[str, Any]:
+    """An evaluation's JSON (a file's, or `EvalResult.to_json()`), its `trials` cut to what `compare` reads; `path`
+    names it in messages and in the comparison."""
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         found = data.get("schema") if isinstance(data, dict) else type(data).__name__
         raise NotComparable(
@@ -90,7 +96,7 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
                 f"(length {len(causes)}, unknown causes {unknown}); re-run evaluate.py to rewrite it"
             )
         data["trials"][CAUSE_COLUMN] = np.array(causes, dtype=object)
-    data["path"] = str(path)
+    data["path"] = path
     return data
 
 
