@@ -27,6 +27,9 @@ def _evaluation(seed, success, terminated, t_stand, sha="abc", iteration=499, la
             "t_stand_s": t_stand,
             "energy_J": [100.0] * n,
             "S_q": [1.0] * n,
+            "action_jitter": [0.1 * (i + 1) for i in range(n)],
+            "dof_jitter": [0.01] * n,
+            "S_tau": [1.0] * n,
         },
         "summary": {"overall": {"success_pct": 100.0 * sum(success) / n}},
     }
@@ -135,3 +138,47 @@ def test_an_entry_names_the_simulator_of_its_evaluations_and_never_pools_two(tmp
     assert run_entry(run, [c], card="H200", commit="abc", wall_minutes=9.0)["evaluation_backend"] == "mujoco"
     with pytest.raises(RecordError, match="different simulators"):
         run_entry(run, [warp, c], card="H200", commit="abc", wall_minutes=9.0)
+
+
+def test_pooled_figures_carry_the_jitters_and_torque_safety_over_trials_not_terminated():
+    # action_jitter 0.1, 0.2, 0.3, 0.4 by trial; trial 3 (lane 1) fell: lane 0 -> 0.15, lane 1 -> 0.3
+    e = _evaluation(2, [True, True, True, False], [False, False, False, True], [3.0] * 4)
+    fig = pooled_figures([e])
+    assert fig["action_jitter"] == pytest.approx((0.15 + 0.3) / 2)
+    assert fig["dof_jitter"] == pytest.approx(0.01) and fig["S_tau"] == pytest.approx(1.0)
+    del e["trials"]["S_tau"]
+    with pytest.raises(RecordError, match="lack S_tau"):
+        pooled_figures([e])
+
+
+def test_an_ablation_run_is_recorded_under_its_variant_in_its_own_record(tmp_path, capsys):
+    from sts_gym.tasks.g1_sts.scripts import record_ablation
+
+    run = _run(tmp_path)
+    ev = _write(tmp_path, "e.json", _evaluation(2, [True] * 4, [False] * 4, [3.0] * 4))
+    record = tmp_path / "table3.json"
+    base = [str(run), "--evaluations", str(ev), "--card", "H200", "--commit", "abc", "--wall-minutes", "17.8"]
+    (run / "args.json").write_text(json.dumps({"ablation": "cop_off", "overrides": []}))
+    entry = record_ablation.main([*base, "--runs-on-card", "3", "--record", str(record)])
+    assert entry["ablation"] == "cop_off" and entry["runs_on_card"] == 3 and entry["action_jitter"] > 0
+    assert {"dof_jitter", "S_tau", "S_q", "energy_J", "t_stand_s", "env_steps", "c_success_pct"} <= entry.keys()
+    (run / "args.json").write_text(json.dumps({"ablation": None, "overrides": []}))
+    assert record_ablation.main([*base, "--record", str(record)])["ablation"] == "full"  # replaces the entry
+    assert [r["ablation"] for r in json.loads(record.read_text())["runs"]] == ["full"]
+    assert json.loads(record.read_text())["schema"] == record_ablation.SCHEMA
+    (run / "args.json").unlink()
+    assert record_ablation.main([*base, "--ablation", "omega_off", "--record", str(record)])["ablation"] == "omega_off"
+    recipe_record = tmp_path / "reproducibility.json"
+    add_entry(recipe_record, {"run": "x"})
+    (run / "args.json").write_text(json.dumps({"ablation": "mystery"}))
+    for bad, said in (
+        (["--record", str(record)], "not one of full"),  # args.json names no known variant
+        (["--ablation", "cop_off", "--record", str(recipe_record)], "not 'sts_gym.table3/1'"),  # another record
+    ):
+        with pytest.raises(SystemExit) as e:
+            record_ablation.main([*base, *bad])
+        assert e.value.code == 2 and said in capsys.readouterr().err
+    (run / "args.json").unlink()
+    with pytest.raises(SystemExit):
+        record_ablation.main([*base, "--record", str(record)])
+    assert "name it with --ablation" in capsys.readouterr().err

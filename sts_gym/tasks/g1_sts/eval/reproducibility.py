@@ -28,7 +28,12 @@ POOLED = {
     "t_stand_s": "t_stand_s",
     "energy_J": "energy_J",
     "S_q": "S_q",
+    "action_jitter": "action_jitter",
+    "dof_jitter": "dof_jitter",
+    "S_tau": "S_tau",
 }
+# The per-trial columns the pooled means are taken over (trials not terminated early, as the protocol does).
+MEAN_COLUMNS = ("t_stand_s", "energy_J", "S_q", "action_jitter", "dof_jitter", "S_tau")
 
 
 class RecordError(UserError, ValueError):
@@ -57,13 +62,13 @@ def pooled_figures(evaluations: Sequence[dict[str, Any]]) -> dict[str, float]:
     def column(e: dict[str, Any], key: str) -> torch.Tensor:  # evaluation files write NaN as null
         return torch.tensor([math.nan if v is None else float(v) for v in e["trials"][key]], dtype=torch.float64)
 
-    cat = {
-        k: torch.cat([column(e, k) for e in evaluations])
-        for k in ("lane", "terminated", "success", "t_stand_s", "energy_J", "S_q")
-    }
+    missing = sorted({k for e in evaluations for k in MEAN_COLUMNS if k not in e["trials"]})
+    if missing:
+        raise RecordError(f"the evaluations' trials lack {', '.join(missing)}: re-run evaluate.py to rewrite them")
+    cat = {k: torch.cat([column(e, k) for e in evaluations]) for k in ("lane", "terminated", "success", *MEAN_COLUMNS)}
     num_lanes = max(len(e["lane_heights"]) for e in evaluations)
     overall = summarise(
-        {k: cat[k] for k in ("t_stand_s", "energy_J", "S_q")},
+        {k: cat[k] for k in MEAN_COLUMNS},
         cat["lane"],
         cat["terminated"].bool(),
         cat["success"].bool(),
@@ -132,10 +137,13 @@ def run_entry(
     return entry
 
 
-def add_entry(record: str | Path, entry: dict[str, Any]) -> dict[str, Any]:
-    """Add `entry` to the record file (made if missing), replacing an entry of the same run; written atomically."""
+def add_entry(record: str | Path, entry: dict[str, Any], schema: str = SCHEMA) -> dict[str, Any]:
+    """Add `entry` to the record file (made with `schema` if missing), replacing an entry of the same run; written
+    atomically. A file of another schema is refused."""
     record = Path(record)
-    data = _read_json(record) if record.exists() else {"schema": SCHEMA, "runs": []}
+    data = _read_json(record) if record.exists() else {"schema": schema, "runs": []}
+    if data.get("schema") != schema:
+        raise RecordError(f"{record} is a {data.get('schema')!r} record, not {schema!r}: name the right file")
     data["runs"] = [r for r in data["runs"] if r.get("run") != entry["run"]] + [entry]
     data["runs"].sort(key=lambda r: (r.get("commit", ""), r.get("seed", 0)))
     os.makedirs(record.parent, exist_ok=True)
