@@ -777,8 +777,10 @@ def test_ablate_tables_several_runs_a_variant_each_paired_with_the_full_run_of_i
     md = (tmp_path / "out" / "ablation.md").read_text()
     assert "| Full, seed 1 |" in md and "| Full, seed 2 |" in md and "| Omega-off (no sagittal pitch-momentum) |" in md
     twice = ["--runs", f"full={seeds['full_s2']}", f"full={seeds['full_s2']}"]
-    data = ablate_main([*base, "--variants", "full", *twice, "--out", str(tmp_path / "out2")])
+    at_2ms = ["--set", "sim.dt=0.002", "--set", "sim.substeps=10"]  # --set applies to the evaluated env
+    data = ablate_main([*base, *at_2ms, "--variants", "full", *twice, "--out", str(tmp_path / "out2")])
     assert data["paired"] == []  # nothing but the full method: nothing to pair
+    assert data["variants"]["full"][0]["protocol"]["config_overrides"] == ["sim.dt=0.002", "sim.substeps=10"]
     md = (tmp_path / "out2" / "ablation.md").read_text()
     assert "| Full, run 1 |" in md and "| Full, run 2 |" in md  # one seed twice: told apart by their order
 

@@ -98,9 +98,32 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
         )
 
 
+def evaluate_as_asked(ckpt, args: argparse.Namespace, seed: int, resets: int, trace: str = "none"):
+    """`evaluator.evaluate` of `ckpt` with the protocol, lanes, backend, device and `--set` overrides of the parsed
+    evaluation flags (`add_protocol_args` and the common ones) and their `--beta-max` where the script has one, at
+    `seed` and `resets`."""
+    from sts_gym.tasks.g1_sts.eval.evaluator import evaluate
+
+    return evaluate(
+        ckpt,
+        task=args.task,
+        lanes=args.lanes,
+        resets=resets,
+        seat_heights=args.seat_heights,
+        protocol=protocol_from_args(args),
+        backend=args.backend,
+        device=args.device,
+        seed=seed,
+        trace=trace,
+        overrides=args.overrides,
+        progress=False if args.no_progress else None,
+        beta_max=getattr(args, "beta_max", None),
+    )
+
+
 def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
     """The paper's protocol: evaluation.json/.md (+ figures)."""
-    from sts_gym.tasks.g1_sts.eval.evaluator import check_lanes_exist, evaluate
+    from sts_gym.tasks.g1_sts.eval.evaluator import check_lanes_exist
     from sts_gym.tasks.g1_sts.eval.result import write_result
 
     name = args.name or ("Full" if args.beta_max is None else f"Full at beta_max {args.beta_max:.2f}")
@@ -121,21 +144,7 @@ def run(args: argparse.Namespace, train_cfg, seed: int) -> dict:
         before_resets=[f"_lanes{args.lanes}" if args.lanes is not None and not args.seat_heights else ""],
         after_resets=[f"_steps{args.steps}" if args.steps is not None and args.steps != Protocol.steps else ""],
     )
-    result = evaluate(
-        ckpt,
-        task=args.task,
-        lanes=args.lanes,
-        resets=resets,
-        seat_heights=args.seat_heights,
-        protocol=protocol_from_args(args),
-        backend=args.backend,
-        device=args.device,
-        seed=seed,
-        trace="lanes" if args.figures else "none",
-        overrides=args.overrides,
-        progress=False if args.no_progress else None,
-        beta_max=args.beta_max,
-    )
+    result = evaluate_as_asked(ckpt, args, seed, resets, trace="lanes" if args.figures else "none")
     files: dict = {}
     if args.figures:
         from sts_gym.tasks.g1_sts.eval.figures import make_figures

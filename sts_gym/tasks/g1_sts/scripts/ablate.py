@@ -14,7 +14,8 @@ run name = the variant and the seed), once for each of --train-seeds, one after 
 evaluated with the same protocol and seed (the evaluate.py flags), so all of them meet the same starting poses, into
 <out>/ablation.json (one evaluate.py JSON per run), <out>/ablation.md (Table 3 layout, a row a run) and, for every
 ablation run, a paired comparison against the full method's run of the same training seed (the first full run
-where no seed matches): the trials that stand only with one of them and the exact McNemar p.
+where no seed matches): the trials that stand only with one of them and the exact McNemar p. `--set` applies to the
+evaluated env, e.g. `--backend mujoco --set sim.dt=0.002 --set sim.substeps=10` for MuJoCo C at the paper's step.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ import sts_gym.tasks  # noqa: F401  (registers the tasks)
 from sts_gym.envs.mdp import metrics
 from sts_gym.eval.rollout import default_resets
 from sts_gym.tasks.g1_sts.eval.compare import compare, paired_view
-from sts_gym.tasks.g1_sts.eval.evaluator import check_lanes_exist, evaluate
-from sts_gym.tasks.g1_sts.eval.protocol import add_protocol_args, check_protocol_args, protocol_from_args
+from sts_gym.tasks.g1_sts.eval.evaluator import check_lanes_exist
+from sts_gym.tasks.g1_sts.eval.protocol import add_protocol_args, check_protocol_args, evaluate_as_asked
 from sts_gym.utils.checkpoints import write_texts_atomically
 from sts_gym.utils.cli import add_common_args, exit_on_user_error
 from sts_gym.utils.run_folders import (
@@ -183,18 +184,7 @@ def main(argv: list[str] | None = None) -> dict:
         seeds = [training_seed(c) for c in ckpts]
         for k, (path, ckpt, train_seed) in enumerate(zip(runs[v], ckpts, seeds)):
             print(f"[ablate] evaluating {v} (training seed {train_seed}): {ckpt}", flush=True)
-            res = evaluate(
-                ckpt,
-                task=args.task,
-                lanes=args.lanes,
-                resets=resets,
-                seat_heights=args.seat_heights,
-                protocol=protocol_from_args(args),
-                backend=args.backend,
-                device=args.device,
-                seed=seed,
-                progress=False if args.no_progress else None,
-            )
+            res = evaluate_as_asked(ckpt, args, seed, resets)
             entry = {"run": str(path), "training_seed": train_seed, "removed_component": removed}
             results.setdefault(v, []).append({**entry, **res.to_json(label)})
             # a row a run: named by its training seed where that tells the variant's runs apart
