@@ -18,60 +18,38 @@ import json
 from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
-from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError, add_entry, run_entry
+from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError
 from sts_gym.tasks.g1_sts.scripts.ablate import VARIANTS
+from sts_gym.tasks.g1_sts.scripts.record_run import add_run_args, entry_of_args, record
 
 SCHEMA = "sts_gym.table3/1"
 
 
-def ablation_of(run: Path, named: str | None) -> str:
-    """`named`, else the `--ablation` the run was trained with (args.json; none: "full")."""
-    if named is not None:
-        return named
-    args_file = run / "args.json"
+def ablation_of(args: argparse.Namespace) -> str:
+    """--ablation, else the `--ablation` the run was trained with (its args.json; none: "full")."""
+    if args.ablation is not None:
+        return args.ablation
+    args_file = args.run / "args.json"
     if not args_file.is_file():
-        raise RecordError(f"{run} has no args.json to read its ablation from: name it with --ablation")
-    return json.loads(args_file.read_text()).get("ablation") or "full"
+        raise RecordError(f"{args.run} has no args.json to read its ablation from: name it with --ablation")
+    ablation = json.loads(args_file.read_text()).get("ablation") or "full"
+    if ablation not in VARIANTS:
+        raise RecordError(f"{args.run} was trained with --ablation {ablation!r}, not one of {', '.join(VARIANTS)}")
+    return ablation
 
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(
         prog="record_ablation.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("run", type=Path, help="the run folder (env_cfg.json, train_cfg.json, model_<it>.pt)")
-    p.add_argument("--evaluations", type=Path, nargs="+", required=True, help="its final checkpoint's fresh draws")
-    p.add_argument("--c-evaluation", type=Path, default=None, help="its evaluation_mujoco.json on one of those draws")
+    add_run_args(p, Path(STS_GYM_ROOT) / "resources/ablations/table3.json")
     p.add_argument("--ablation", choices=list(VARIANTS), default=None, help="the variant (default: from args.json)")
-    p.add_argument("--card", required=True, help="the GPU it trained on, as nvidia-smi names it")
-    p.add_argument("--commit", required=True, help="the git commit it trained at")
-    p.add_argument("--wall-minutes", type=float, required=True, help="launch to final checkpoint, minutes")
-    p.add_argument("--runs-on-card", type=int, default=1, help="how many trainings shared the GPU (default 1)")
-    p.add_argument("--record", type=Path, default=Path(STS_GYM_ROOT) / "resources/ablations/table3.json")
-    args = p.parse_args(argv)
-    if not args.wall_minutes > 0:
-        p.error(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
-    if args.runs_on_card < 1:
-        p.error(f"--runs-on-card must be at least 1 (the run itself), got {args.runs_on_card}")
-    try:
-        ablation = ablation_of(args.run, args.ablation)
-        if ablation not in VARIANTS:
-            raise RecordError(f"{args.run} was trained with --ablation {ablation!r}, not one of {', '.join(VARIANTS)}")
-        entry = run_entry(
-            args.run,
-            args.evaluations,
-            card=args.card,
-            commit=args.commit,
-            wall_minutes=args.wall_minutes,
-            c_evaluation=args.c_evaluation,
-            runs_on_card=args.runs_on_card,
-        )
-        entry = {"ablation": ablation, **entry}
-        add_entry(args.record, entry, schema=SCHEMA)
-    except RecordError as e:
-        p.error(str(e))
-    print(json.dumps(entry, indent=1))
-    print(f"added to {args.record}")
-    return entry
+    return record(p, p.parse_args(argv), entry_of_ablation_args, schema=SCHEMA)
+
+
+def entry_of_ablation_args(args: argparse.Namespace) -> dict:
+    """record_run's entry of the run, its variant first."""
+    return {"ablation": ablation_of(args), **entry_of_args(args)}
 
 
 if __name__ == "__main__":

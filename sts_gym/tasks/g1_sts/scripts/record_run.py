@@ -15,16 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from sts_gym import STS_GYM_ROOT
 from sts_gym.tasks.g1_sts.eval.reproducibility import RecordError, add_entry, run_entry
 
 
-def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(
-        prog="record_run.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+def add_run_args(p: argparse.ArgumentParser, record: Path) -> None:
+    """The flags that name a run and its evaluations (this script's and record_ablation.py's); `record`: --record's
+    default."""
     p.add_argument("run", type=Path, help="the run folder (env_cfg.json, train_cfg.json, model_<it>.pt)")
     p.add_argument(
         "--evaluations",
@@ -40,25 +40,44 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument(
         "--runs-on-card", type=int, default=1, help="how many trainings shared the GPU (1: it ran alone; default)"
     )
-    p.add_argument("--record", type=Path, default=Path(STS_GYM_ROOT) / "resources/policies/g1_sts/reproducibility.json")
-    args = p.parse_args(argv)
+    p.add_argument("--record", type=Path, default=record, help=f"the record to add the run to (default: {record})")
+
+
+def entry_of_args(args: argparse.Namespace) -> dict:
+    """The record entry of `add_run_args`' flags; RecordError for a value it cannot be made from."""
     if not args.wall_minutes > 0:
-        p.error(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
+        raise RecordError(f"--wall-minutes must be a positive number of minutes, got {args.wall_minutes}")
     if args.runs_on_card < 1:
-        p.error(f"--runs-on-card must be at least 1 (the run itself), got {args.runs_on_card}")
+        raise RecordError(f"--runs-on-card must be at least 1 (the run itself), got {args.runs_on_card}")
+    return run_entry(
+        args.run,
+        args.evaluations,
+        card=args.card,
+        commit=args.commit,
+        wall_minutes=args.wall_minutes,
+        c_evaluation=args.c_evaluation,
+        runs_on_card=args.runs_on_card,
+    )
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(
+        prog="record_run.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    add_run_args(p, Path(STS_GYM_ROOT) / "resources/policies/g1_sts/reproducibility.json")
+    return record(p, p.parse_args(argv), entry_of_args)
+
+
+def record(
+    p: argparse.ArgumentParser, args: argparse.Namespace, entry_of: Callable[[argparse.Namespace], dict], **schema
+) -> dict:
+    """Make the entry of `args` with `entry_of` and add it to `args.record` (add_entry's `schema`); a RecordError is
+    the script's one `error:` line (exit code 2)."""
     try:
-        entry = run_entry(
-            args.run,
-            args.evaluations,
-            card=args.card,
-            commit=args.commit,
-            wall_minutes=args.wall_minutes,
-            c_evaluation=args.c_evaluation,
-            runs_on_card=args.runs_on_card,
-        )
+        entry = entry_of(args)
+        add_entry(args.record, entry, **schema)
     except RecordError as e:
         p.error(str(e))
-    add_entry(args.record, entry)
     print(json.dumps(entry, indent=1))
     print(f"added to {args.record}")
     return entry
