@@ -67,8 +67,8 @@ def load_evaluation(path: str | Path) -> dict[str, Any]:
 
 
 def paired_view(data: Any, path: str) -> dict[str, Any]:
-    """An evaluation's JSON (a file's, or `EvalResult.to_json()`), its `trials` cut to what `compare` reads; `path`
-    names it in messages and in the comparison."""
+    """A copy of an evaluation's JSON (a file's, or `EvalResult.to_json()`; `data` is left as it is), its `trials` cut
+    to what `compare` reads; `path` names it in messages and in the comparison."""
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         found = data.get("schema") if isinstance(data, dict) else type(data).__name__
         raise NotComparable(
@@ -81,7 +81,7 @@ def paired_view(data: Any, path: str) -> dict[str, Any]:
         raise NotComparable(f"{path}: its trials lack {', '.join(missing)}")
     # Only the columns the pairing reads become arrays (others, such as `unbalanced_parts`, are ragged lists);
     # t_stand is null in the trials that never stood.
-    data["trials"] = {
+    paired = {
         k: np.array([np.nan if x is None else x for x in trials[k]], dtype=float)
         if k == "t_stand_s"
         else np.asarray(trials[k])
@@ -90,14 +90,13 @@ def paired_view(data: Any, path: str) -> dict[str, Any]:
     if CAUSE_COLUMN in trials:
         causes = trials[CAUSE_COLUMN]
         unknown = sorted({str(c) for c in causes if c is not None and c not in FAILURE_CAUSES})
-        if len(causes) != data["trials"]["lane"].size or unknown:
+        if len(causes) != paired["lane"].size or unknown:
             raise NotComparable(
                 f"{path}: its trials' {CAUSE_COLUMN!r} column is not one cause per trial "
                 f"(length {len(causes)}, unknown causes {unknown}); re-run evaluate.py to rewrite it"
             )
-        data["trials"][CAUSE_COLUMN] = np.array(causes, dtype=object)
-    data["path"] = path
-    return data
+        paired[CAUSE_COLUMN] = np.array(causes, dtype=object)
+    return {**data, "trials": paired, "path": path}
 
 
 def outcomes(trials: dict[str, np.ndarray]) -> np.ndarray:

@@ -161,7 +161,7 @@ class TrialAccumulator:
         # (N, J) standing steps (from the step the head first reaches the gate) with each joint at the edge of its
         # reach: within `edge` of a stop, i.e. where the PD targets end (`control.target_limit_margin` inside the
         # range) or past it. A joint held there rests on the end of its travel, which S_q does not see.
-        self.edge = float(getattr(env.cfg.control, "target_limit_margin", 0.0)) + EDGE_TOLERANCE
+        self.edge = float(env.cfg.control.target_limit_margin) + EDGE_TOLERANCE
         self.standing_steps = zeros()
         self.edge_steps_standing = torch.zeros(n, env.dof_pos.shape[1], device=dev)
         self.balanced_run = zeros(torch.long)  # consecutive balanced steps ending at the trial's current step

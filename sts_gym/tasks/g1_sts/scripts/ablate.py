@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> dict:
 def paired_against_full(results: dict[str, list[dict]]) -> list[dict]:
     """Each ablation run against the full method's run of the same training seed (the first full run where none
     matches), trial by trial: every run met the same starting poses."""
-    fulls = results.get("full", [])
+    fulls = [paired_view(f, f["run"]) for f in results.get("full", [])]
     if not fulls:
         return []
     out = []
@@ -217,10 +217,7 @@ def paired_against_full(results: dict[str, list[dict]]) -> list[dict]:
             continue
         for e in evaluations:
             full = next((f for f in fulls if f["training_seed"] == e["training_seed"]), fulls[0])
-            c = compare(
-                paired_view({**full, "trials": dict(full["trials"])}, full["run"]),
-                paired_view({**e, "trials": dict(e["trials"])}, e["run"]),
-            )
+            c = compare(full, paired_view(e, e["run"]))
             out.append(
                 {
                     "variant": v,
